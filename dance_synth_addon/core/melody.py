@@ -1,0 +1,182 @@
+"""Melody lines: the dance melody line of a motion, the control signal built from it, the music
+melody line (numpy onset strength matching librosa.onset.onset_strength), the MIDI melody line,
+and the mapping of any curve onto a style's melody range.
+
+All melody lines here are 1-D arrays at the model frame rate (one value per frame).
+"""
+import numpy as np
+
+from .errors import MelodyError
+from .skeleton import fk, MELODY_JOINTS
+
+DANCE_SIGMA_S = 0.15   # Gaussian smoothing of the dance melody line, seconds
+MUSIC_SIGMA_S = 0.25   # onset envelopes are spikier than joint speeds
+CONTROL_POINTS = 12    # paper: 12 points over the next second
+
+
+def gaussian_smooth(x, sigma):
+    """Gaussian filter along axis 0 with edge ('nearest') padding; sigma in samples."""
+    x = np.asarray(x, dtype=np.float64)
+    if sigma <= 0 or x.shape[0] == 0:
+        return x.copy()
+    r = int(np.ceil(4.0 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    pad = np.concatenate([np.repeat(x[:1], r, 0), x, np.repeat(x[-1:], r, 0)], axis=0)
+    if x.ndim == 1:
+        return np.convolve(pad, k, mode="valid")
+    return np.stack([np.convolve(pad[:, i], k, mode="valid") for i in range(x.shape[1])], axis=1)
+
+
+def dance_melody_line(world_pos, fps, joint_index):
+    """Sum of key-joint speeds (m/s), Gaussian-smoothed. world_pos (T, J, 3), joint_index: list of J ids."""
+    p = world_pos[:, joint_index]
+    v = np.zeros(p.shape[:2])
+    if p.shape[0] > 1:
+        v[1:] = np.linalg.norm(np.diff(p, axis=0), axis=-1) * fps
+        v[0] = v[1]
+    return gaussian_smooth(v.sum(axis=1), DANCE_SIGMA_S * fps)
+
+
+def motion_melody_line(skel, local_rot, root_pos, fps):
+    pos, _ = fk(skel, local_rot, root_pos)
+    return dance_melody_line(pos, fps, skel.idx(MELODY_JOINTS))
+
+
+def control_signal(line, fps, points=CONTROL_POINTS):
+    """(T,) melody line -> (T, points) control: L(t + k*dt) - L(t), k = 1..points, dt = 1 s / points.
+
+    Beyond the end the line holds its last value.
+    """
+    line = np.asarray(line, dtype=np.float64)
+    T = line.shape[0]
+    t = np.arange(T, dtype=np.float64)
+    offs = np.arange(1, points + 1) * (fps / points)
+    q = np.clip(t[:, None] + offs[None, :], 0, T - 1)
+    fut = np.interp(q.ravel(), t, line).reshape(T, points)
+    return fut - line[:, None]
+
+
+def check_curve(values, what="melody curve"):
+    v = np.asarray(values, dtype=np.float64).ravel()
+    if v.size == 0:
+        raise MelodyError(f"{what} is empty")
+    if not np.all(np.isfinite(v)):
+        raise MelodyError(f"{what} contains NaN or infinite values")
+    return v
+
+
+def fit_to_style(curve, stats):
+    """Map a relative curve onto a style's melody range (stats: dict with p05, p95, mean).
+
+    The curve's own 5th..95th percentile range maps onto the style's; a flat curve (or silence)
+    maps onto the style's mean, which still gives a dance.
+    """
+    c = check_curve(curve)
+    lo, hi = np.percentile(c, [5.0, 95.0])
+    if hi - lo < 1e-9:
+        return np.full_like(c, float(stats["mean"]))
+    out = (c - lo) / (hi - lo) * (stats["p95"] - stats["p05"]) + stats["p05"]
+    return np.maximum(out, 0.0)  # a speed sum is never negative
+
+
+def resample_curve(times, values, fps, n_frames):
+    """Sample a curve given at `times` (s) at the model rate; holds the ends."""
+    times = check_curve(times, "curve times")
+    values = check_curve(values)
+    if times.shape != values.shape:
+        raise MelodyError("curve times and values differ in length")
+    order = np.argsort(times, kind="stable")
+    t = np.arange(n_frames) / fps
+    return np.interp(t, times[order], values[order])
+
+
+# ---- music melody line: onset strength as librosa computes it -------------------------------
+
+def _hz_to_mel(f):
+    f = np.asarray(f, dtype=np.float64)
+    f_sp = 200.0 / 3
+    mels = f / f_sp
+    min_log_hz, min_log_mel, logstep = 1000.0, 1000.0 / f_sp, np.log(6.4) / 27.0
+    return np.where(f >= min_log_hz, min_log_mel + np.log(np.maximum(f, 1e-10) / min_log_hz) / logstep, mels)
+
+
+def _mel_to_hz(m):
+    m = np.asarray(m, dtype=np.float64)
+    f_sp = 200.0 / 3
+    min_log_hz, min_log_mel, logstep = 1000.0, 1000.0 / f_sp, np.log(6.4) / 27.0
+    return np.where(m >= min_log_mel, min_log_hz * np.exp(logstep * (m - min_log_mel)), f_sp * m)
+
+
+def mel_filterbank(sr, n_fft, n_mels=128, fmin=0.0, fmax=None):
+    """Slaney-style mel filters with Slaney area normalisation (librosa.filters.mel defaults)."""
+    fmax = sr / 2.0 if fmax is None else fmax
+    fft_f = np.linspace(0, sr / 2.0, 1 + n_fft // 2)
+    mel_f = _mel_to_hz(np.linspace(_hz_to_mel(fmin), _hz_to_mel(fmax), n_mels + 2))
+    fdiff = np.diff(mel_f)
+    ramps = mel_f[:, None] - fft_f[None, :]
+    lower = -ramps[:-2] / fdiff[:-1, None]
+    upper = ramps[2:] / fdiff[1:, None]
+    w = np.maximum(0.0, np.minimum(lower, upper))
+    w *= (2.0 / (mel_f[2:n_mels + 2] - mel_f[:n_mels]))[:, None]
+    return w
+
+
+def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2048):
+    """Onset strength envelope, equal to librosa.onset.onset_strength(y=y, sr=sr) (its defaults:
+    centred STFT with zero padding, Hann window, power mel spectrogram, dB with top_db=80, lag 1,
+    mean over bands). Works in chunks so a 20-minute song stays in bounded memory.
+    Returns (envelope (n_frames,), frame rate in Hz).
+    """
+    y = np.asarray(y, dtype=np.float32).ravel()
+    if y.size == 0:
+        raise MelodyError("audio has no samples")
+    pad = n_fft // 2
+    yp = np.pad(y, (pad, pad), mode="constant")
+    n_frames = 1 + (yp.size - n_fft) // hop_length if yp.size >= n_fft else 0
+    if n_frames < 2:
+        return np.zeros(max(n_frames, 1)), sr / hop_length
+    n = np.arange(n_fft)
+    window = (0.5 - 0.5 * np.cos(2.0 * np.pi * n / n_fft)).astype(np.float32)  # periodic Hann
+    mel = mel_filterbank(sr, n_fft, n_mels).astype(np.float32)
+    S_db = np.empty((n_mels, n_frames), dtype=np.float32)
+    for a in range(0, n_frames, chunk_frames):
+        b = min(n_frames, a + chunk_frames)
+        idx = (np.arange(a, b) * hop_length)[:, None] + n[None, :]
+        frames = yp[idx] * window
+        spec = np.fft.rfft(frames, n=n_fft, axis=1)
+        power = (spec.real ** 2 + spec.imag ** 2).astype(np.float32)
+        S_db[:, a:b] = 10.0 * np.log10(np.maximum(1e-10, mel @ power.T))
+    S_db = np.maximum(S_db, S_db.max() - 80.0)
+    env = np.maximum(0.0, S_db[:, 1:] - S_db[:, :-1]).mean(axis=0)
+    lead = 1 + n_fft // (2 * hop_length)
+    env = np.concatenate([np.zeros(lead), env])[:n_frames]
+    return env.astype(np.float64), sr / hop_length
+
+
+def music_melody_line(y, sr, fps, n_frames=None):
+    """Audio samples -> music melody line at the model rate (onset strength, Gaussian-smoothed).
+
+    Units are the onset envelope's; fit_to_style maps it onto a style's dance melody range.
+    """
+    env, rate = onset_strength(y, sr)
+    env = gaussian_smooth(env, MUSIC_SIGMA_S * rate)
+    duration = len(y) / float(sr)
+    if n_frames is None:
+        n_frames = max(1, int(round(duration * fps)))
+    t_env = np.arange(len(env)) / rate
+    return np.interp(np.arange(n_frames) / fps, t_env, env)
+
+
+def notes_melody_line(onsets_s, velocities, fps, n_frames=None):
+    """MIDI melody line: velocity-weighted note onsets, as an impulse train, Gaussian-smoothed."""
+    onsets_s = np.asarray(onsets_s, dtype=np.float64)
+    velocities = np.asarray(velocities, dtype=np.float64)
+    if onsets_s.size == 0:
+        raise MelodyError("MIDI file has no notes")
+    if n_frames is None:
+        n_frames = int(np.ceil(onsets_s.max() * fps)) + int(fps)
+    imp = np.zeros(n_frames)
+    idx = np.clip(np.round(onsets_s * fps).astype(np.int64), 0, n_frames - 1)
+    np.add.at(imp, idx, velocities / 127.0)
+    return gaussian_smooth(imp, MUSIC_SIGMA_S * fps)

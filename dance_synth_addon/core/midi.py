@@ -1,0 +1,150 @@
+"""A small Standard MIDI File reader: note onsets (seconds, honouring the tempo map) and
+velocities, enough for the MIDI melody line. Malformed files raise MidiError naming the file.
+"""
+import os
+import struct
+
+from .errors import MidiError
+
+_MAX_EVENTS = 2_000_000
+
+
+def read_notes(path):
+    """path -> (onset times in seconds, velocities 1..127), sorted by time."""
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+    except OSError as e:
+        raise MidiError(f"{path}: cannot read ({e.strerror})") from None
+    return parse_notes(raw, path)
+
+
+def _varlen(raw, pos, name):
+    value = 0
+    for _ in range(4):
+        if pos >= len(raw):
+            raise MidiError(f"{name}: truncated variable-length number")
+        b = raw[pos]
+        pos += 1
+        value = (value << 7) | (b & 0x7F)
+        if not b & 0x80:
+            return value, pos
+    raise MidiError(f"{name}: variable-length number too long")
+
+
+def parse_notes(raw, name="<midi>"):
+    if len(raw) < 14 or raw[:4] != b"MThd":
+        raise MidiError(f"{name}: not a MIDI file (no MThd header)")
+    hlen, fmt, ntrk, div = struct.unpack(">IHHH", raw[4:14])
+    if hlen < 6 or fmt > 2 or ntrk == 0:
+        raise MidiError(f"{name}: bad MIDI header")
+    if div & 0x8000:
+        fps = 256 - (div >> 8)
+        tpf = div & 0xFF
+        if fps == 0 or tpf == 0:
+            raise MidiError(f"{name}: bad SMPTE time division")
+        sec_per_tick_fixed = 1.0 / (fps * tpf)
+        tpq = None
+    else:
+        tpq = div
+        if tpq == 0:
+            raise MidiError(f"{name}: zero ticks per quarter note")
+        sec_per_tick_fixed = None
+    pos = 8 + hlen
+    notes, tempos = [], [(0, 500000)]
+    n_events = 0
+    for _ in range(ntrk):
+        if pos + 8 > len(raw):
+            raise MidiError(f"{name}: truncated (missing track)")
+        if raw[pos:pos + 4] != b"MTrk":
+            raise MidiError(f"{name}: expected MTrk at byte {pos}")
+        size = struct.unpack(">I", raw[pos + 4:pos + 8])[0]
+        end = min(len(raw), pos + 8 + size)
+        p = pos + 8
+        tick, status = 0, None
+        while p < end:
+            n_events += 1
+            if n_events > _MAX_EVENTS:
+                raise MidiError(f"{name}: too many events")
+            delta, p = _varlen(raw, p, name)
+            tick += delta
+            if p >= end:
+                raise MidiError(f"{name}: truncated event")
+            b = raw[p]
+            if b == 0xFF:  # meta
+                if p + 2 > end:
+                    raise MidiError(f"{name}: truncated meta event")
+                mtype = raw[p + 1]
+                ln, p = _varlen(raw, p + 2, name)
+                data = raw[p:p + ln]
+                if len(data) < ln:
+                    raise MidiError(f"{name}: truncated meta event")
+                p += ln
+                if mtype == 0x51 and ln == 3:
+                    tempos.append((tick, max(1, int.from_bytes(data, "big"))))
+                elif mtype == 0x2F:
+                    break
+                continue
+            if b in (0xF0, 0xF7):  # sysex
+                ln, p = _varlen(raw, p + 1, name)
+                p += ln
+                continue
+            if b & 0x80:
+                status = b
+                p += 1
+            elif status is None:
+                raise MidiError(f"{name}: running status without a status byte")
+            kind = status & 0xF0
+            nbytes = 1 if kind in (0xC0, 0xD0) else 2
+            if p + nbytes > end:
+                raise MidiError(f"{name}: truncated channel event")
+            if kind == 0x90 and raw[p + 1] > 0:
+                notes.append((tick, min(127, raw[p + 1] & 0x7F)))
+            p += nbytes
+        pos += 8 + size
+    if not notes:
+        raise MidiError(f"{name}: MIDI file has no notes")
+    tempos.sort()
+    notes.sort()
+
+    def tick_to_s(t_query):
+        if sec_per_tick_fixed is not None:
+            return t_query * sec_per_tick_fixed
+        s, last_tick, us = 0.0, 0, 500000
+        for tt, tempo in tempos:
+            if tt >= t_query:
+                break
+            s += (tt - last_tick) * us / 1e6 / tpq
+            last_tick, us = tt, tempo
+        return s + (t_query - last_tick) * us / 1e6 / tpq
+
+    times = [tick_to_s(t) for t, _ in notes]
+    return times, [v for _, v in notes]
+
+
+def write_notes(path, notes, tpq=480, tempo_us=500000):
+    """Write a format-0 MIDI file from (start_s, duration_s, channel, pitch, velocity) tuples."""
+    ev = []
+    for start, dur, ch, pitch, vel in notes:
+        ev.append((int(round(start * 1e6 / tempo_us * tpq)), 1, 0x90 | ch, pitch, vel))
+        ev.append((int(round((start + dur) * 1e6 / tempo_us * tpq)), 0, 0x80 | ch, pitch, 0))
+    ev.sort()
+
+    def vl(v):
+        out = [v & 0x7F]
+        v >>= 7
+        while v:
+            out.insert(0, (v & 0x7F) | 0x80)
+            v >>= 7
+        return bytes(out)
+
+    body = b"\x00\xff\x51\x03" + tempo_us.to_bytes(3, "big")
+    last = 0
+    for tick, _, st, a, b in ev:
+        body += vl(tick - last) + bytes([st, a, b])
+        last = tick
+    body += b"\x00\xff\x2f\x00"
+    data = b"MThd" + struct.pack(">IHHH", 6, 0, 1, tpq) + b"MTrk" + struct.pack(">I", len(body)) + body
+    with open(path, "wb") as f:
+        f.write(data)
