@@ -1,0 +1,272 @@
+"""Train TC-LSTM on the prepared mocap (training/data.py), resumable, CPU or DDP (gloo).
+
+    python training/train.py --preset cpu --run runs/cpu            # resumes if runs/cpu/last.pt exists
+    torchrun --nproc_per_node=2 training/train.py --preset tiny --run runs/ddp
+
+Writes <run>/last.pt (config, model, optimizer, normalisation, history), <run>/loss.csv and
+<run>/loss.png, and logs progress to <run>/train.log.
+"""
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from training import config as config_mod  # noqa: E402
+from training import data as data_mod  # noqa: E402
+from training.model import TCLSTM, losses  # noqa: E402
+from dance_synth_addon.core import melody  # noqa: E402
+
+
+def prepare(seqs, cfg, stats=None):
+    """Add normalised features and control to every sequence; compute stats on the training split."""
+    if stats is None:
+        train = [d for d in seqs if not d["valid"]]
+        X = np.concatenate([d["features"] for d in train]).astype(np.float64)
+        mean, std = X.mean(0), X.std(0)
+        mean[-2:], std[-2:] = 0.0, 1.0                  # contacts stay 0/1
+        std = np.maximum(std, 1e-2)                      # constant dims (e.g. the root's own position)
+        ctrl = np.concatenate([melody.control_signal(d["melody"], cfg.fps) for d in train])
+        stats = {"mean": mean.tolist(), "std": std.tolist(), "control_scale": float(ctrl.std()),
+                 "melody": data_mod.melody_stats(seqs, cfg.styles)}
+    mean, std = np.asarray(stats["mean"]), np.asarray(stats["std"])
+    for d in seqs:
+        d["x"] = ((d["features"] - mean) / std).astype(np.float32)
+        d["ctrl"] = (melody.control_signal(d["melody"], cfg.fps) / stats["control_scale"]).astype(np.float32)
+        d["style_id"] = cfg.styles.index(d["style"])
+    return stats
+
+
+def make_windows(seqs, L, rng, random_offset=True):
+    """(seq index, start) windows of L+1 frames covering every sequence once (short ones padded)."""
+    out = []
+    for i, d in enumerate(seqs):
+        n = len(d["x"])
+        if n <= L + 1:
+            out.append((i, 0))
+            continue
+        off = int(rng.integers(0, L)) if random_offset else 0
+        starts = list(range(off, n - L - 1, L)) or [0]
+        if off > 0:
+            starts = [0] + starts if rng.random() < off / L else starts
+        out += [(i, s) for s in starts]
+    return out
+
+
+def batch_from(seqs, wins, cfg, rng, train=True):
+    L = cfg.seq_len
+    B, D = len(wins), seqs[0]["x"].shape[1]
+    S = len(cfg.styles)
+    xs = np.zeros((B, L + 1, D), np.float32)
+    cs = np.zeros((B, L + 1, cfg.control_points), np.float32)
+    mask = np.zeros((B, L), np.float32)
+    on = np.ones(B, np.float32)
+    if train:
+        on = (rng.random(B) < cfg.control_p).astype(np.float32)
+    style = np.zeros((B, S), np.float32)
+    for b, (i, s) in enumerate(wins):
+        d = seqs[i]
+        seg = d["x"][s:s + L + 1]
+        n = len(seg)
+        xs[b, :n] = seg
+        xs[b, n:] = seg[-1]
+        cs[b, :n] = d["ctrl"][s:s + n]
+        mask[b, cfg.seed_frames:n - 1] = 1.0
+        style[b, d["style_id"]] = 1.0
+    x_in, target, ctrl = xs[:, :-1], xs[:, 1:].copy(), cs[:, 1:]
+    cond = np.concatenate([ctrl * on[:, None, None], np.broadcast_to(on[:, None, None], (B, L, 1)),
+                           np.broadcast_to(style[:, None], (B, L, S))], axis=-1)
+    x_in = x_in.copy()
+    if train and cfg.noise_sigma > 0:
+        x_in[..., :-2] += rng.normal(0, cfg.noise_sigma, x_in[..., :-2].shape)
+        target[..., :-2] += rng.normal(0, cfg.noise_sigma, target[..., :-2].shape)
+    t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
+    return t(x_in), t(cond), t(target), t(mask)
+
+
+def evaluate(model, seqs, cfg, rng):
+    """Teacher-forced validation NLL with the control on, no noise/dropout."""
+    val = [d for d in seqs if d["valid"]]
+    if not val:
+        return float("nan")
+    wins = make_windows(val, cfg.seq_len, rng, random_offset=False)
+    model.eval()
+    tot, n = 0.0, 0.0
+    with torch.no_grad():
+        for k in range(0, len(wins), cfg.batch):
+            x, c, y, m = batch_from(val, wins[k:k + cfg.batch], cfg, rng, train=False)
+            mu, ls, lg, _ = model(x, c)
+            _, parts = losses(mu, ls, lg, y, m, cfg)
+            w = float(m.sum())
+            tot += parts["nll"] * w
+            n += w
+    model.train()
+    return tot / max(n, 1.0)
+
+
+def plot(history, path):
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    ep = [h["epoch"] for h in history]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(ep, [h["train_nll"] for h in history], label="train NLL")
+    ax.plot(ep, [h["val_nll"] for h in history], label="validation NLL")
+    ax.plot(ep, [h["train_bce"] for h in history], label="train contact BCE")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("loss (per dimension)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="cpu", choices=sorted(config_mod.PRESETS))
+    ap.add_argument("--run", default="runs/cpu")
+    ap.add_argument("--epochs", type=int)
+    ap.add_argument("--max-minutes", type=float)
+    ap.add_argument("--data-dir", default=data_mod.DATA_DIR)
+    ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
+    ap.add_argument("--threads", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    ddp = "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1
+    rank, world = 0, 1
+    if ddp:
+        dist.init_process_group("gloo")
+        rank, world = dist.get_rank(), dist.get_world_size()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    elif ddp:
+        torch.set_num_threads(max(1, (os.cpu_count() or 2) // world))
+    os.makedirs(args.run, exist_ok=True)
+    ckpt_path = os.path.join(args.run, "last.pt")
+    log_f = open(os.path.join(args.run, "train.log"), "a") if rank == 0 else None
+
+    def log(msg):
+        if rank == 0:
+            print(msg, flush=True)
+            log_f.write(msg + "\n")
+            log_f.flush()
+
+    resume = torch.load(ckpt_path, map_location="cpu", weights_only=False) if os.path.exists(ckpt_path) else None
+    if resume:
+        cfg = config_mod.Config.from_dict(resume["config"])
+        log(f"resuming {ckpt_path} at epoch {resume['epoch']}")
+    else:
+        cfg = config_mod.get(args.preset)
+    over = {}
+    if args.epochs:
+        over["epochs"] = args.epochs
+    if args.max_minutes is not None:
+        over["max_minutes"] = args.max_minutes
+    if over:
+        import dataclasses
+        cfg = dataclasses.replace(cfg, **over)
+
+    torch.manual_seed(cfg.seed + rank)
+    rng = np.random.default_rng(cfg.seed + 1000 * rank + (resume["epoch"] if resume else 0))
+    skel, seqs, summary = data_mod.load_dataset(cfg.fps, args.data_dir, log=log)
+    if args.limit_seqs:
+        seqs = [d for d in seqs if not d["valid"]][:args.limit_seqs] + [d for d in seqs if d["valid"]][:2]
+    styles_present = [s for s in cfg.styles if any(d["style"] == s for d in seqs)]
+    if not styles_present:
+        raise SystemExit("no training sequences")
+    stats = prepare(seqs, cfg, resume["stats"] if resume else None)
+    train = [d for d in seqs if not d["valid"]]
+    D = train[0]["x"].shape[1]
+    model = TCLSTM(cfg, D, len(cfg.styles))
+    opt = torch.optim.RMSprop(model.parameters(), lr=cfg.lr)
+    history, start_epoch = [], 0
+    if resume:
+        model.load_state_dict(resume["model"])
+        opt.load_state_dict(resume["optimizer"])
+        history, start_epoch = resume["history"], resume["epoch"]
+    net = torch.nn.parallel.DistributedDataParallel(model) if ddp else model
+    n_params = sum(p.numel() for p in model.parameters())
+    log(f"preset {cfg.preset}: {n_params / 1e6:.2f} M parameters, {len(train)} training sequences "
+        f"({sum(len(d['x']) for d in train)} frames incl. mirrors), {sum(d['valid'] for d in seqs)} validation")
+    t_start = time.time()
+    elapsed_before = resume.get("wall_seconds", 0.0) if resume else 0.0
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        tqdm = None
+
+    def save(epoch):
+        if rank != 0:
+            return
+        state = {"config": cfg.to_dict(), "model": model.state_dict(), "optimizer": opt.state_dict(),
+                 "epoch": epoch, "history": history, "stats": stats, "skeleton": skel.to_dict(),
+                 "feature_dim": D, "data_summary": summary,
+                 "wall_seconds": elapsed_before + time.time() - t_start}
+        torch.save(state, ckpt_path + ".tmp")
+        os.replace(ckpt_path + ".tmp", ckpt_path)
+        with open(os.path.join(args.run, "loss.csv"), "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(history[0].keys()))
+            w.writeheader()
+            w.writerows(history)
+        plot(history, os.path.join(args.run, "loss.png"))
+
+    stopped_early = False
+    for epoch in range(start_epoch, cfg.epochs):
+        lr = cfg.lr * (0.1 if epoch >= int(cfg.lr_drop_at * cfg.epochs) else 1.0)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        wins = make_windows(train, cfg.seq_len, rng)
+        order = np.random.default_rng(cfg.seed + epoch).permutation(len(wins))  # same on every rank
+        wins = [wins[i] for i in order][rank::world]
+        n_batches = max(1, math.ceil(len(wins) / cfg.batch))
+        if ddp:  # every rank must run the same number of steps
+            t = torch.tensor([n_batches])
+            dist.all_reduce(t, op=dist.ReduceOp.MIN)
+            n_batches = int(t)
+        it = range(n_batches)
+        if tqdm is not None and rank == 0:
+            it = tqdm(it, desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False, file=sys.stderr)
+        sums = {"nll": 0.0, "smooth": 0.0, "bce": 0.0}
+        for k in it:
+            bw = wins[k * cfg.batch:(k + 1) * cfg.batch]
+            x, c, y, m = batch_from(train, bw, cfg, rng)
+            x = torch.nn.functional.dropout(x, cfg.input_dropout, training=True)
+            mu, ls, lg, _ = net(x, c)
+            loss, parts = losses(mu, ls, lg, y, m, cfg)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            for key in sums:
+                sums[key] += parts[key] / n_batches
+        val = evaluate(model, seqs, cfg, rng) if rank == 0 else float("nan")
+        wall = elapsed_before + time.time() - t_start
+        history.append({"epoch": epoch + 1, "lr": lr, "train_nll": sums["nll"], "train_smooth": sums["smooth"],
+                        "train_bce": sums["bce"], "val_nll": val, "wall_min": wall / 60.0})
+        log(f"epoch {epoch + 1:4d}/{cfg.epochs}  lr {lr:.1e}  train nll {sums['nll']:+.4f}  smooth {sums['smooth']:.4f}  "
+            f"bce {sums['bce']:.4f}  val nll {val:+.4f}  {wall / 60:.1f} min")
+        save(epoch + 1)
+        if cfg.max_minutes and wall / 60.0 > cfg.max_minutes and epoch + 1 < cfg.epochs:
+            log(f"stopping after {wall / 60:.1f} min (max_minutes {cfg.max_minutes}); resume to continue")
+            stopped_early = True
+            break
+    if ddp:
+        dist.destroy_process_group()
+    if rank == 0:
+        log(json.dumps({"done": not stopped_early, "epochs": len(history)}))
+    return history
+
+
+if __name__ == "__main__":
+    main()
