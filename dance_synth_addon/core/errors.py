@@ -31,3 +31,7 @@ class InputError(DanceSynthError):
 
 class DataError(DanceSynthError):
     """Training data is malformed (names the file)."""
+
+
+class Cancelled(DanceSynthError):
+    """The user cancelled a running generation."""

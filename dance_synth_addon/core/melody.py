@@ -180,3 +180,40 @@ def notes_melody_line(onsets_s, velocities, fps, n_frames=None):
     idx = np.clip(np.round(onsets_s * fps).astype(np.int64), 0, n_frames - 1)
     np.add.at(imp, idx, velocities / 127.0)
     return gaussian_smooth(imp, MUSIC_SIGMA_S * fps)
+
+
+MAX_CSV_ROWS = 1_000_000
+
+
+def read_melody_csv(path):
+    """`time_seconds,value` rows (a header line is allowed) -> (times, values)."""
+    import csv
+    times, values = [], []
+    try:
+        with open(path, newline="", encoding="utf-8", errors="replace") as f:
+            for i, row in enumerate(csv.reader(f), start=1):
+                if not row or (len(row) == 1 and not row[0].strip()):
+                    continue
+                if i > MAX_CSV_ROWS:
+                    raise MelodyError(f"{path}: more than {MAX_CSV_ROWS} rows")
+                if len(row) < 2:
+                    raise MelodyError(f"{path}, line {i}: expected 'time_seconds,value'")
+                try:
+                    t, v = float(row[0]), float(row[1])
+                except ValueError:
+                    if i == 1:
+                        continue  # header
+                    raise MelodyError(f"{path}, line {i}: not numbers: {','.join(row)[:40]!r}") from None
+                times.append(t)
+                values.append(v)
+    except OSError as e:
+        raise MelodyError(f"{path}: cannot read ({e.strerror})") from None
+    except csv.Error as e:
+        raise MelodyError(f"{path}: malformed CSV ({e})") from None
+    if not times:
+        raise MelodyError(f"{path}: no rows")
+    t = check_curve(times, f"{path}: times")
+    v = check_curve(values, f"{path}: values")
+    if np.any(t < 0):
+        raise MelodyError(f"{path}: negative times")
+    return t, v

@@ -1,0 +1,106 @@
+"""Command line of core (no Blender needed), shared with the Blender `-c dance_synth` command:
+
+    python -m dance_synth_addon.core generate [--audio F | --midi F | --melody CSV] --style NAME
+        --seconds S --seed N --takes K --out take.bvh [--json summary.json]
+    python -m dance_synth_addon.core styles
+"""
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+from . import audio, bvh, melody, midi, synth
+from .errors import DanceSynthError
+
+
+def add_generate_args(p):
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--audio", help="wav (stdlib) or mp3/ogg/flac (through Blender's aud)")
+    src.add_argument("--midi", help="a Standard MIDI File")
+    src.add_argument("--melody", help="CSV of time_seconds,value rows (a drawn curve)")
+    p.add_argument("--style", required=True)
+    p.add_argument("--seconds", type=float, help="default: the song's length (random dance: 20)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--takes", type=int, default=1)
+    p.add_argument("--temperature", type=float, default=1.0)
+    p.add_argument("--no-foot-lock", action="store_true")
+    p.add_argument("--weights", help="a weights file (default: the bundled one)")
+
+
+def melody_from_args(args, fps):
+    """-> (relative melody line at fps or None, source length in seconds or None)."""
+    if args.audio:
+        y, sr = audio.load(args.audio)
+        return melody.music_melody_line(y, sr, fps), len(y) / sr
+    if args.midi:
+        times, vel = midi.read_notes(args.midi)
+        line = melody.notes_melody_line(times, vel, fps)
+        return line, len(line) / fps
+    if args.melody:
+        t, v = melody.read_melody_csv(args.melody)
+        n = max(2, int(np.ceil(t.max() * fps)) + 1)
+        return melody.resample_curve(t, v, fps, n), n / fps
+    return None, None
+
+
+def run_generate(args, log=print):
+    model = synth.load_model(args.weights)
+    line, length = melody_from_args(args, model.fps)
+    seconds = args.seconds if args.seconds is not None else (length if length else 20.0)
+    if line is not None:
+        n = int(round(seconds * model.fps))
+        line = line[:n] if len(line) >= n else np.concatenate([line, np.full(n - len(line), line[-1])])
+    takes = synth.generate(args.style, seconds, seed=args.seed, takes=args.takes, temperature=args.temperature,
+                           melody=line, foot_lock=not args.no_foot_lock, model=model)
+    return model, takes
+
+
+def out_paths(out, n):
+    if n == 1:
+        return [out]
+    root, ext = os.path.splitext(out)
+    return [f"{root}_{k + 1}{ext or '.bvh'}" for k in range(n)]
+
+
+def summary(takes):
+    return [{"name": m.name, "style": m.style, "seed": m.seed, "take": m.take + 1, "frames": m.frames,
+             "fps": m.fps, "seconds": m.frames / m.fps, "melody_r": m.info.get("melody_r"),
+             "contact_fraction": m.contacts.mean(axis=0).tolist(),
+             "root_height_range": [float(m.root_pos[:, 1].min()), float(m.root_pos[:, 1].max())]}
+            for m in takes]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m dance_synth_addon.core", description="dance_synth without Blender")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    g = sub.add_parser("generate", help="generate dance to BVH")
+    add_generate_args(g)
+    g.add_argument("--out", required=True, help="take.bvh (several takes: take_1.bvh ...)")
+    g.add_argument("--json", help="write a summary JSON here")
+    s = sub.add_parser("styles", help="list the styles of the weights")
+    s.add_argument("--weights")
+    args = ap.parse_args(argv)
+    try:
+        if args.cmd == "styles":
+            print("\n".join(synth.load_model(args.weights).styles))
+            return 0
+        model, takes = run_generate(args)
+        paths = out_paths(args.out, len(takes))
+        for m, p in zip(takes, paths):
+            os.makedirs(os.path.dirname(os.path.abspath(p)), exist_ok=True)
+            bvh.write(p, m.skeleton, m.local_rot, m.root_pos, m.fps)
+            r = m.info.get("melody_r")
+            print(f"wrote {p}: {m.frames} frames at {m.fps:g} fps" + (f", melody r = {r:.2f}" if r is not None else ""))
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"takes": summary(takes), "files": paths}, f, indent=1)
+        return 0
+    except DanceSynthError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""Foot lock: pin each foot while the model says it is in contact, with two-bone IK on the leg,
+blended in and out so the pinned stretches join the free motion without pops. Also keeps the
+ankles above the floor. Works on one take: local_rot (T, J, 4), root_pos (T, 3).
+"""
+import numpy as np
+
+from . import quat
+from .skeleton import fk
+
+BLEND_FRAMES = 4
+MIN_CONTACT_FRAMES = 3
+
+
+def two_bone_ik(a, b, c, t, a_gr, b_gr, a_lr, b_lr, eps=1e-4):
+    """Rotate the chain a-b-c (hip, knee, ankle) so c reaches t. Arrays (N, 3) / (N, 4).
+
+    a_gr/b_gr world rotations of a and b, a_lr/b_lr their local rotations; returns new a_lr, b_lr.
+    """
+    def n(v):
+        return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+
+    def angle(u, v):
+        return np.arccos(np.clip(np.sum(n(u) * n(v), axis=-1), -1.0, 1.0))
+
+    lab = np.linalg.norm(b - a, axis=-1)
+    lcb = np.linalg.norm(b - c, axis=-1)
+    lat = np.clip(np.linalg.norm(t - a, axis=-1), eps, lab + lcb - eps)
+    ac_ab_0 = angle(c - a, b - a)
+    ba_bc_0 = angle(a - b, c - b)
+    ac_at_0 = angle(c - a, t - a)
+    ac_ab_1 = np.arccos(np.clip((lcb ** 2 - lab ** 2 - lat ** 2) / (-2 * lab * lat), -1.0, 1.0))
+    ba_bc_1 = np.arccos(np.clip((lat ** 2 - lab ** 2 - lcb ** 2) / (-2 * lab * lcb), -1.0, 1.0))
+    axis0 = n(np.cross(c - a, b - a))
+    axis1 = np.cross(c - a, t - a)
+    # already on target: any axis works, the angle is zero
+    axis1 = np.where(np.linalg.norm(axis1, axis=-1, keepdims=True) < 1e-9, axis0, n(axis1))
+    r0 = quat.from_axis_angle(quat.rotate(quat.inv(a_gr), axis0), ac_ab_1 - ac_ab_0)
+    r1 = quat.from_axis_angle(quat.rotate(quat.inv(b_gr), axis0), ba_bc_1 - ba_bc_0)
+    r2 = quat.from_axis_angle(quat.rotate(quat.inv(a_gr), axis1), ac_at_0)
+    return quat.normalize(quat.mul(a_lr, quat.mul(r0, r2))), quat.normalize(quat.mul(b_lr, r1))
+
+
+def contact_segments(c, min_len=MIN_CONTACT_FRAMES):
+    """(T,) 0/1 -> list of (start, end_exclusive) runs of 1 at least min_len long."""
+    c = np.asarray(c) > 0.5
+    out, t, T = [], 0, len(c)
+    while t < T:
+        if c[t]:
+            s = t
+            while t < T and c[t]:
+                t += 1
+            if t - s >= min_len:
+                out.append((s, t))
+        else:
+            t += 1
+    return out
+
+
+def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0):
+    """Pin feet during contacts; returns a new local_rot (root path unchanged)."""
+    rot = np.array(local_rot, copy=True)
+    T = rot.shape[0]
+    pos, grot = fk(skel, rot, root_pos)
+    rest = skel.rest_positions()
+    for side, ci in (("Left", 0), ("Right", 1)):
+        hip, knee, ankle, toe = (skel.index[side + n] for n in ("UpLeg", "Leg", "Foot", "Toe"))
+        ankle_min = floor + (rest[ankle, 1] - min(rest[toe, 1], rest[ankle, 1]))  # ankle height when flat
+        target = pos[:, ankle].copy()
+        weight = np.zeros(T)
+        for s, e in contact_segments(contacts[:, ci]):
+            p = pos[s:e, ankle].mean(axis=0)
+            target[s:e] = p
+            weight[s:e] = 1.0
+            for k in range(1, BLEND_FRAMES + 1):  # ease the pin in before and out after the contact
+                w = 1.0 - k / (BLEND_FRAMES + 1)
+                for f in (s - k, e - 1 + k):
+                    if 0 <= f < T and w > weight[f]:
+                        weight[f] = w
+                        target[f] = p
+        target[:, 1] = np.maximum(target[:, 1], ankle_min)
+        goal = pos[:, ankle] * (1 - weight[:, None]) + target * weight[:, None]
+        goal[:, 1] = np.maximum(goal[:, 1], ankle_min)
+        need = np.linalg.norm(goal - pos[:, ankle], axis=-1) > 1e-5
+        if not np.any(need):
+            continue
+        ankle_world = grot[:, ankle].copy()
+        a_lr, b_lr = two_bone_ik(pos[:, hip], pos[:, knee], pos[:, ankle], goal,
+                                 grot[:, hip], grot[:, knee], rot[:, hip], rot[:, knee])
+        rot[need, hip] = a_lr[need]
+        rot[need, knee] = b_lr[need]
+        # keep the foot's world orientation so the toes stay where they were
+        _, g2 = fk(skel, rot, root_pos)
+        rot[need, ankle] = quat.mul(quat.inv(g2[need, knee]), ankle_world[need])
+        pos, grot = fk(skel, rot, root_pos)
+    return quat.continuity(rot, axis=0)
+
+
+def foot_skate(skel, local_rot, root_pos, contacts, fps):
+    """Mean horizontal ankle speed (m/s) over contact frames: lower means less sliding."""
+    pos, _ = fk(skel, local_rot, root_pos)
+    speeds = []
+    for side, ci in (("Left", 0), ("Right", 1)):
+        j = skel.index[side + "Foot"]
+        v = np.zeros(len(pos))
+        v[1:] = np.linalg.norm(np.diff(pos[:, j, [0, 2]], axis=0), axis=-1) * fps
+        m = contacts[:, ci] > 0.5
+        if m.any():
+            speeds.append(v[m])
+    return float(np.concatenate(speeds).mean()) if speeds else 0.0

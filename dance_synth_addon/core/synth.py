@@ -1,0 +1,213 @@
+"""generate(): the one entry the operators, the CLI and the tests call to make dance.
+
+Random dance (melody=None) and melody-controlled dance (a music, MIDI or drawn melody line) are
+one model with the control switched on or off. Output: one Motion per take.
+"""
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import features, footlock, melody as melody_mod, weights as wmod
+from .errors import Cancelled, InputError
+from .skeleton import Skeleton
+from .tclstm import TCLSTM
+
+MAX_TAKES = 16
+MAX_SECONDS = 30 * 60          # 30 minutes; memory is O(frames x features) per take, model state O(1)
+COND_CHUNK = 512               # frames of control-conv terms computed at once (bounds memory)
+
+
+@dataclass
+class Motion:
+    """One take. local_rot (T, J, 4) quaternions (w, x, y, z), root_pos (T, 3) metres (Y-up,
+    core's frame), contacts (T, 2) 0/1, produced dance melody line (T,) in m/s."""
+    skeleton: Skeleton
+    local_rot: np.ndarray
+    root_pos: np.ndarray
+    contacts: np.ndarray
+    fps: float
+    style: str
+    seed: int
+    take: int
+    melody: np.ndarray
+    requested: np.ndarray = None
+    info: dict = field(default_factory=dict)
+
+    @property
+    def frames(self):
+        return self.local_rot.shape[0]
+
+    @property
+    def name(self):
+        return f"{self.style}_s{self.seed}_t{self.take + 1}"
+
+
+class Model:
+    """The loaded weights: numpy network, skeleton, normalisation, styles, seeds, melody stats."""
+
+    def __init__(self, path=None):
+        self.path = os.fspath(path or wmod.DEFAULT_PATH)
+        tensors, meta = wmod.load(self.path)
+        self.meta = meta
+        self.cfg = meta["config"]
+        self.net = TCLSTM(tensors, self.cfg)
+        self.skel = Skeleton.from_dict(meta["skeleton"])
+        self.fps = float(meta["fps"])
+        self.styles = list(meta["styles"])
+        self.mean = np.asarray(meta["norm_mean"], np.float32)
+        self.std = np.asarray(meta["norm_std"], np.float32)
+        self.control_scale = float(meta["control_scale"])
+        self.melody_stats = meta["melody_stats"]
+        self.seed_frames = int(self.cfg["seed_frames"])
+        self.seeds = tensors.get("seeds")
+        self.seed_styles = tensors.get("seed_styles")
+        self.D = self.net.D
+
+    def style_index(self, style):
+        if style not in self.styles:
+            raise InputError(f"unknown style {style!r}; valid styles: {', '.join(self.styles)}")
+        return self.styles.index(style)
+
+    def seed_clips(self, style):
+        si = self.style_index(style)
+        if self.seeds is None:
+            return None
+        clips = self.seeds[self.seed_styles == si]
+        return clips if len(clips) else None
+
+
+_MODELS = {}
+
+
+def load_model(path=None):
+    """Cached Model per path (the add-on loads the bundled weights once)."""
+    key = os.path.abspath(os.fspath(path or wmod.DEFAULT_PATH))
+    m = _MODELS.get(key)
+    if m is None or m._mtime != os.path.getmtime(key):
+        m = Model(key)
+        m._mtime = os.path.getmtime(key)
+        _MODELS[key] = m
+    return m
+
+
+def seed_from_motion(model, local_rot, root_pos):
+    """The user's own animation (on the dance skeleton, >= seed frames) -> seed feature frames."""
+    n = model.seed_frames
+    if local_rot.shape[0] < n:
+        raise InputError(f"a seed motion needs at least {n} frames, got {local_rot.shape[0]}")
+    x = features.encode(model.skel, local_rot[-n - 1:], root_pos[-n - 1:], model.fps)
+    return x[-n:]
+
+
+def _check_params(model, style, seconds, takes, temperature):
+    model.style_index(style)
+    try:
+        seconds = float(seconds)
+    except (TypeError, ValueError):
+        raise InputError(f"seconds must be a number, got {seconds!r}") from None
+    if not np.isfinite(seconds) or seconds <= 0:
+        raise InputError(f"seconds must be positive, got {seconds}")
+    if seconds > MAX_SECONDS:
+        raise InputError(f"at most {MAX_SECONDS // 60} minutes per generation, got {seconds / 60:.1f}; "
+                         "generate in parts with Continue")
+    min_s = (model.seed_frames + 1) / model.fps
+    if seconds < min_s:
+        raise InputError(f"seconds must be at least {min_s:.2f} (the {model.seed_frames} seed frames + 1)")
+    if not isinstance(takes, (int, np.integer)) or not 1 <= takes <= MAX_TAKES:
+        raise InputError(f"takes must be an integer from 1 to {MAX_TAKES} (they run as one batch), got {takes!r}")
+    if not np.isfinite(temperature) or not 0.0 <= temperature <= 3.0:
+        raise InputError(f"temperature must be between 0 and 3, got {temperature}")
+    return seconds
+
+
+def requested_line(model, style, melody, n_frames):
+    """A relative melody curve at the model rate -> the requested dance melody line (style units)."""
+    v = melody_mod.check_curve(melody)
+    if len(v) != n_frames:  # stretch/hold so the curve covers the dance
+        if len(v) > n_frames:
+            v = v[:n_frames]
+        else:
+            v = np.concatenate([v, np.full(n_frames - len(v), v[-1])])
+    return melody_mod.fit_to_style(v, model.melody_stats[style])
+
+
+def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
+             foot_lock=True, model=None, progress=None, cancel=None):
+    """Make `takes` dances of `seconds` in `style`.
+
+    melody: None (random dance) or a relative curve sampled at the model fps (music, MIDI or
+    drawn melody line); its own range maps onto the style's melody range.
+    seed_motion: None (seed clips from the training data, chosen by `seed`) or (seed_frames, D)
+    feature frames (see seed_from_motion). progress(fraction) is called as frames are made;
+    cancel() returning True stops with Cancelled. Same inputs + same seed -> same motion.
+    """
+    model = model or load_model()
+    seconds = _check_params(model, style, seconds, takes, temperature)
+    fps = model.fps
+    T = int(round(seconds * fps))
+    S = model.seed_frames
+    si = model.style_index(style)
+    K = int(takes)
+    rngs = [np.random.default_rng([int(seed) & 0xFFFFFFFF, k]) for k in range(K)]
+    # seed frames
+    X = np.zeros((K, T, model.D), np.float32)
+    if seed_motion is not None:
+        sm = np.asarray(seed_motion, np.float32)
+        if sm.shape != (S, model.D) or not np.all(np.isfinite(sm)):
+            raise InputError(f"seed motion must be finite ({S}, {model.D}) feature frames")
+        X[:, :S] = (sm - model.mean) / model.std
+    else:
+        clips = model.seed_clips(style)
+        if clips is None:
+            raise InputError(f"the weights carry no seed clips for {style!r}; pass a seed motion")
+        for k in range(K):
+            X[k, :S] = (clips[int(rngs[k].integers(len(clips)))] - model.mean) / model.std
+    # control
+    if melody is not None:
+        target = requested_line(model, style, melody, T)
+        ctrl = melody_mod.control_signal(target, fps) / model.control_scale
+        on = 1.0
+    else:
+        target = None
+        ctrl = np.zeros((T, model.cfg["control_points"]))
+        on = 0.0
+    onehot = np.zeros(len(model.styles))
+    onehot[si] = 1.0
+    cond_all = np.concatenate([ctrl * on, np.full((T, 1), on), np.broadcast_to(onehot, (T, len(onehot)))],
+                              axis=1).astype(np.float32)
+    net = model.net
+    state = net.init_state(K)
+    Dc = model.D - 2
+    cts = None
+    for t in range(1, T):
+        if (t - 1) % COND_CHUNK == 0:
+            chunk = cond_all[t:t + COND_CHUNK][None]
+            cts = [c[0] for c in net.cond_terms(chunk)]
+            base = t
+        cond_t = [np.broadcast_to(c[t - base], (K, c.shape[1])) for c in cts]
+        mu, ls, lg = net.step(state, X[:, t - 1], cond_t)
+        if t >= S:
+            eps = np.stack([r.standard_normal(Dc).astype(np.float32) for r in rngs])
+            X[:, t, :Dc] = mu + temperature * np.exp(ls) * eps
+            X[:, t, Dc:] = (lg > 0).astype(np.float32)
+        if t % 64 == 0:
+            if cancel is not None and cancel():
+                raise Cancelled("generation cancelled")
+            if progress is not None:
+                progress(t / T)
+    feats = X.astype(np.float64) * model.std + model.mean
+    out = []
+    for k in range(K):
+        rot, root, contacts = features.decode(model.skel, feats[k])
+        contacts = (contacts > 0.5).astype(np.float64)
+        if foot_lock:
+            rot = footlock.lock_feet(model.skel, rot, root, contacts)
+        line = melody_mod.motion_melody_line(model.skel, rot, root, fps)
+        info = {}
+        if target is not None and np.std(target[S:]) > 1e-9 and np.std(line[S:]) > 1e-9:
+            info["melody_r"] = float(np.corrcoef(target[S:], line[S:])[0, 1])
+        out.append(Motion(model.skel, rot, root, contacts, fps, style, int(seed), k, line, target, info))
+    if progress is not None:
+        progress(1.0)
+    return out
