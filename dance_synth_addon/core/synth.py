@@ -134,13 +134,30 @@ def requested_line(model, style, melody, n_frames):
 
 def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
              foot_lock=True, model=None, progress=None, cancel=None):
-    """Make `takes` dances of `seconds` in `style`.
+    """Make `takes` dances of `seconds` in `style` (see generate_steps); returns [Motion]."""
+    it = generate_steps(style, seconds, seed, takes, temperature, melody, seed_motion, foot_lock, model)
+    while True:
+        try:
+            frac = next(it)
+        except StopIteration as done:
+            if progress is not None:
+                progress(1.0)
+            return done.value
+        if cancel is not None and cancel():
+            it.close()
+            raise Cancelled("generation cancelled")
+        if progress is not None:
+            progress(frac)
+
+
+def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
+                   foot_lock=True, model=None):
+    """Generator form of generate(): yields progress fractions, returns [Motion] (StopIteration.value).
 
     melody: None (random dance) or a relative curve sampled at the model fps (music, MIDI or
     drawn melody line); its own range maps onto the style's melody range.
     seed_motion: None (seed clips from the training data, chosen by `seed`) or (seed_frames, D)
-    feature frames (see seed_from_motion). progress(fraction) is called as frames are made;
-    cancel() returning True stops with Cancelled. Same inputs + same seed -> same motion.
+    feature frames (see seed_from_motion). Same inputs + same seed -> same motion, bit for bit.
     """
     model = model or load_model()
     seconds = _check_params(model, style, seconds, takes, temperature)
@@ -192,10 +209,7 @@ def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed
             X[:, t, :Dc] = mu + temperature * np.exp(ls) * eps
             X[:, t, Dc:] = (lg > 0).astype(np.float32)
         if t % 64 == 0:
-            if cancel is not None and cancel():
-                raise Cancelled("generation cancelled")
-            if progress is not None:
-                progress(t / T)
+            yield t / T  # a generator: the modal operator steps it and can stop it
     feats = X.astype(np.float64) * model.std + model.mean
     out = []
     for k in range(K):
@@ -208,6 +222,4 @@ def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed
         if target is not None and np.std(target[S:]) > 1e-9 and np.std(line[S:]) > 1e-9:
             info["melody_r"] = float(np.corrcoef(target[S:], line[S:])[0, 1])
         out.append(Motion(model.skel, rot, root, contacts, fps, style, int(seed), k, line, target, info))
-    if progress is not None:
-        progress(1.0)
     return out
