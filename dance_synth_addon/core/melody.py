@@ -217,3 +217,39 @@ def read_melody_csv(path):
     if np.any(t < 0):
         raise MelodyError(f"{path}: negative times")
     return t, v
+
+
+PRESETS = ("FLAT", "RAMP_UP", "RAMP_DOWN", "PULSES", "RANDOM_WALK")
+
+
+def preset_curve(kind, n_frames, fps, tempo_bpm=120.0, seed=0):
+    """Relative melody curves in 0..1 for the panel's presets, n_frames long at fps."""
+    if n_frames < 1:
+        raise MelodyError("a melody preset needs at least one frame")
+    t = np.arange(n_frames) / fps
+    if kind == "FLAT":
+        return np.full(n_frames, 0.5)
+    if kind == "RAMP_UP":
+        return np.linspace(0.0, 1.0, n_frames)
+    if kind == "RAMP_DOWN":
+        return np.linspace(1.0, 0.0, n_frames)
+    if kind == "PULSES":
+        if not 20 <= tempo_bpm <= 300:
+            raise MelodyError(f"tempo must be 20..300 BPM, got {tempo_bpm}")
+        # one pulse per bar of 4 beats: an energetic peak easing back
+        phase = (t * tempo_bpm / 60.0 / 4.0) % 1.0
+        return np.exp(-((phase - 0.25) ** 2) / 0.02)
+    if kind == "RANDOM_WALK":
+        rng = np.random.default_rng(seed)
+        w = np.cumsum(rng.normal(0, 1, n_frames)) / np.sqrt(fps)
+        w = gaussian_smooth(w, 0.5 * fps)
+        lo, hi = w.min(), w.max()
+        return (w - lo) / (hi - lo) if hi > lo else np.full(n_frames, 0.5)
+    raise MelodyError(f"unknown preset {kind!r}; one of {', '.join(PRESETS)}")
+
+
+def normalize_display(line):
+    """Scale a music/MIDI melody line to about 0..1 (its 95th percentile -> 1) for editing."""
+    v = check_curve(line)
+    p = np.percentile(v, 95.0)
+    return v / p if p > 1e-12 else v

@@ -1,0 +1,103 @@
+"""`blender -b [file.blend] -c dance_synth generate ...`: the headless job (register_cli_command).
+
+Same verbs as `python -m dance_synth_addon.core`, plus --render out.mp4 (--engine, --resolution, --frames for PNG stills) and --save out.blend.
+"""
+import argparse
+import os
+import sys
+
+import bpy
+
+from .core import bvh, synth
+from .core.cli import add_generate_args, out_paths
+from .core.errors import DanceSynthError
+
+ENGINES = {"workbench": "BLENDER_WORKBENCH", "eevee": "BLENDER_EEVEE", "cycles": "CYCLES"}
+
+
+def build_parser():
+    ap = argparse.ArgumentParser(prog="blender -b -c dance_synth", description="dance_synth in Blender")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    g = sub.add_parser("generate")
+    add_generate_args(g)
+    g.add_argument("--render", help="out.mp4 (video with the song), or a folder/ for PNG frames")
+    g.add_argument("--engine", choices=sorted(ENGINES), default="workbench")
+    g.add_argument("--resolution", default="1280x720")
+    g.add_argument("--save", help="save the .blend here")
+    g.add_argument("--out", help="also write the takes as BVH (take.bvh -> take_1.bvh ...)")
+    sub.add_parser("styles")
+    return ap
+
+
+def run(argv, log=print):
+    """The handler body; returns an exit code. Tests call this with argv."""
+    args = build_parser().parse_args(argv)
+    from . import dance_scene
+    context = bpy.context
+    if args.cmd == "styles":
+        log("\n".join(synth.load_model().styles))
+        return 0
+    try:
+        w, h = (int(v) for v in args.resolution.lower().split("x"))
+    except ValueError:
+        log(f"error: --resolution must look like 1280x720, got {args.resolution!r}")
+        return 2
+    try:
+        scene = context.scene
+        if args.weights:
+            synth.load_model(args.weights)
+        use_melody = True
+        if args.audio:
+            dance_scene.load_audio(context, os.path.abspath(args.audio))
+        elif args.midi:
+            dance_scene.load_midi(context, os.path.abspath(args.midi))
+        elif args.melody:
+            from .core import melody as M
+            from . import melody_curve
+            model = synth.load_model()
+            t, v = M.read_melody_csv(args.melody)
+            n = max(2, int(t.max() * model.fps) + 1)
+            melody_curve.write_line(scene, M.resample_curve(t, v, model.fps, n), line_fps=model.fps)
+            scene.frame_end = scene.frame_start + int(round(n / model.fps * dance_scene.scene_fps(scene))) - 1
+        else:
+            use_melody = False
+        if args.seconds:
+            scene.frame_end = scene.frame_start + int(round(args.seconds * dance_scene.scene_fps(scene))) - 1
+        elif not use_melody:
+            scene.frame_end = scene.frame_start + int(round(20.0 * dance_scene.scene_fps(scene))) - 1
+        p = dance_scene.GenerateParams(style=args.style, seed=args.seed, takes=args.takes,
+                                       temperature=args.temperature, seconds=args.seconds or 0.0,
+                                       foot_lock=not args.no_foot_lock, use_melody=use_melody)
+        arm, actions = dance_scene.generate(context, p)
+        log(f"generated {len(actions)} take(s) on {arm.name}: {', '.join(a.name for a in actions)}")
+        if args.out:
+            from . import bake
+            for a, path in zip(actions, out_paths(args.out, len(actions))):
+                skel, rot, root, _, fps, _ = bake.read_motion(arm, a)
+                bvh.write(path, skel, rot, root, fps)
+                log(f"wrote {path}")
+        if args.render:
+            from . import render
+            render.setup_stage(context, arm, (w, h), ENGINES[args.engine])
+            video = args.render.lower().endswith((".mp4", ".mkv", ".mov"))
+            os.makedirs(os.path.dirname(os.path.abspath(args.render)) or ".", exist_ok=True)
+            render.render(context, os.path.abspath(args.render), video=video)
+            log(f"rendered {args.render}")
+        if args.save:
+            os.makedirs(os.path.dirname(os.path.abspath(args.save)) or ".", exist_ok=True)
+            bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.save))
+            log(f"saved {args.save}")
+        return 0
+    except DanceSynthError as e:
+        log(f"error: {e}")
+        return 2
+
+
+def handler(argv):
+    return run(list(argv))
+
+
+def main_script():
+    """`blender -b --python dance_synth_addon/cli.py -- generate ...` (a Blender without -c)."""
+    argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
+    sys.exit(run(argv))

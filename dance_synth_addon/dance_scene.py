@@ -1,0 +1,171 @@
+"""Scene-level jobs shared by the operators and the `-c dance_synth` command: load a song or
+MIDI into the scene (sequencer strip, frame range, melody curve), generate takes onto an armature.
+Fallible work (decoding, generating) happens before the scene is touched, so an error leaves the
+scene as it was.
+"""
+import json
+import os
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from . import bake, melody_curve
+from .core import audio, melody, midi, synth
+from .core.errors import InputError
+
+
+def scene_fps(scene):
+    return scene.render.fps / scene.render.fps_base
+
+
+def _set_range(scene, seconds):
+    scene.frame_end = scene.frame_start + max(1, int(round(seconds * scene_fps(scene)))) - 1
+
+
+def load_audio(context, path, add_strip=True):
+    """Decode `path`, then: sound strip at the start frame, frame range = song, melody curve keys."""
+    scene = context.scene
+    path = bpy.path.abspath(path)
+    model = synth.load_model()
+    y, sr = audio.load(path)                                     # raises AudioError
+    line = melody.normalize_display(melody.music_melody_line(y, sr, model.fps))
+    seconds = len(y) / sr
+    if add_strip:
+        se = scene.sequence_editor or scene.sequence_editor_create()
+        name = os.path.basename(path)
+        strip = se.strips.new_sound(name, path, channel=1, frame_start=scene.frame_start)
+        strip["dance_synth_song"] = True
+    _set_range(scene, seconds)
+    melody_curve.write_line(scene, line, line_fps=model.fps)
+    return seconds
+
+
+def load_midi(context, path):
+    scene = context.scene
+    path = bpy.path.abspath(path)
+    model = synth.load_model()
+    times, vel = midi.read_notes(path)                            # raises MidiError
+    line = melody.normalize_display(melody.notes_melody_line(times, vel, model.fps))
+    seconds = len(line) / model.fps
+    _set_range(scene, seconds)
+    melody_curve.write_line(scene, line, line_fps=model.fps)
+    return seconds
+
+
+def apply_preset(context, kind, tempo=120.0, seed=0):
+    scene = context.scene
+    model = synth.load_model()
+    n = max(2, int(round((scene.frame_end - scene.frame_start + 1) / scene_fps(scene) * model.fps)))
+    line = melody.preset_curve(kind, n, model.fps, tempo, seed)
+    melody_curve.write_line(scene, line, line_fps=model.fps)
+
+
+def scale_curve(context, scale, offset):
+    fc = melody_curve.find_fcurve(context.scene)
+    if fc is None or len(fc.keyframe_points) == 0:
+        raise InputError("no melody curve to scale")
+    k = melody_curve.read_keys(fc)
+    k[:, 1] = k[:, 1] * scale + offset
+    melody_curve.write_keys(fc, k)
+
+
+@dataclass
+class GenerateParams:
+    style: str
+    seed: int = 0
+    takes: int = 1
+    temperature: float = 1.0
+    seconds: float = 0.0          # 0: the scene's frame range
+    foot_lock: bool = True
+    use_melody: bool = True       # False: random dance
+    start_frame: int = None
+
+
+def resolve_seconds(scene, p):
+    if p.seconds and p.seconds > 0:
+        return float(p.seconds)
+    return (scene.frame_end - scene.frame_start + 1) / scene_fps(scene)
+
+
+def generation_steps(context, p, armature=None, seed_motion=None):
+    """Generator for modal operators: yields progress; returns (armature, actions).
+
+    All model work runs before the scene is changed; the bake runs at the end in one go.
+    """
+    scene = context.scene
+    model = synth.load_model()
+    seconds = resolve_seconds(scene, p)
+    start = scene.frame_start if p.start_frame is None else p.start_frame
+    line = None
+    if p.use_melody:
+        n = int(round(seconds * model.fps))
+        line = melody_curve.sample(scene, n, model.fps, start)    # raises MelodyError on an empty curve
+    motions = yield from synth.generate_steps(p.style, seconds, p.seed, p.takes, p.temperature, line,
+                                              seed_motion, p.foot_lock, model)
+    arm = armature if armature is not None and bake.skeleton_of(armature) is not None else None
+    if arm is None:
+        arm = bake.create_armature(context, model.skel, name="DanceRig")
+    actions = [bake.bake_motion(context, arm, m, start_frame=start, assign=(k == 0)) for k, m in enumerate(motions)]
+    return arm, actions
+
+
+def generate(context, p, armature=None, seed_motion=None):
+    it = generation_steps(context, p, armature, seed_motion)
+    while True:
+        try:
+            next(it)
+        except StopIteration as done:
+            return done.value
+
+
+def takes_of(arm_obj):
+    """The add-on's actions for this armature, oldest first."""
+    out = []
+    for a in bpy.data.actions:
+        raw = a.get(bake.ACTION_KEY)
+        if raw:
+            try:
+                info = json.loads(raw)
+            except ValueError:
+                continue
+            if arm_obj is not None and info.get("armature") == arm_obj.name:
+                out.append(a)
+    return out
+
+
+def continue_take(context, arm_obj, p, extra_seconds):
+    """Extend the active take from its last seed frames: a new action = old take + continuation."""
+    from .core import retime
+    model = synth.load_model()
+    action = arm_obj.animation_data.action if arm_obj.animation_data else None
+    if action is None or bake.ACTION_KEY not in action.keys():
+        raise InputError("the armature has no dance take to continue")
+    skel, rot, root, contacts, fps, start = bake.read_motion(arm_obj, action)
+    rot_m, root_m, _ = retime.resample(rot, root, fps, model.fps)
+    seed = synth.seed_from_motion(model, rot_m, root_m)
+    total = extra_seconds + model.seed_frames / model.fps
+    cont_start = start + int(round((len(rot) - 1) - (model.seed_frames - 1) / model.fps * fps))
+    q = GenerateParams(**{**p.__dict__, "takes": 1, "seconds": total, "start_frame": cont_start})
+    line = None
+    if p.use_melody:
+        line = melody_curve.sample(context.scene, int(round(total * model.fps)), model.fps, cont_start)
+    m = synth.generate(q.style, total, q.seed, 1, q.temperature, line, seed, q.foot_lock, model)[0]
+    # place the continuation where the seed frames were: heading and position of the old take
+    from .core import quat as Q
+    h_old = Q.yaw(rot_m[-model.seed_frames, 0])
+    p_old = root_m[-model.seed_frames]
+    h_new = Q.yaw(m.local_rot[0, 0])
+    turn = Q.from_yaw(np.array(h_old - h_new))
+    m_rot = m.local_rot.copy()
+    m_rot[:, 0] = Q.mul(turn[None], m.local_rot[:, 0])
+    rel = m.root_pos - m.root_pos[0] * np.array([1.0, 0.0, 1.0])
+    m_root = Q.rotate(turn[None], rel) + p_old * np.array([1.0, 0.0, 1.0])
+    full_rot = np.concatenate([rot_m[:-model.seed_frames], m_rot])
+    full_root = np.concatenate([root_m[:-model.seed_frames], m_root])
+    full_c = np.concatenate([retime.resample(rot, root, fps, model.fps, contacts)[2][:-model.seed_frames], m.contacts])
+    m.local_rot, m.root_pos, m.contacts = Q.continuity(full_rot, axis=0), full_root, full_c
+    m.info["continued_from"] = action.name
+    new = bake.bake_motion(context, arm_obj, m, start_frame=start)
+    context.scene.frame_end = max(context.scene.frame_end, start + new["dance_contacts"].__len__() // 2 - 1)
+    return new

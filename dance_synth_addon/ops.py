@@ -1,0 +1,269 @@
+"""Operators: thin. Each reads its properties, calls dance_scene/core, and turns a
+DanceSynthError into one error report with the scene unchanged."""
+import time
+
+import bpy
+from bpy.props import FloatProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+
+from . import dance_scene, melody_curve
+from .core.errors import Cancelled, DanceSynthError
+
+
+def _settings(context):
+    return context.scene.dance_synth
+
+
+def _params(s, use_melody=None):
+    return dance_scene.GenerateParams(style=s.style, seed=s.seed, takes=s.takes, temperature=s.temperature,
+                                      seconds=s.seconds, foot_lock=s.foot_lock,
+                                      use_melody=(s.source != "NONE") if use_melody is None else use_melody)
+
+
+class DANCE_SYNTH_OT_load_audio(bpy.types.Operator, ImportHelper):
+    """Load a song: adds it to the sequencer, sets the frame range, writes its melody line"""
+    bl_idname = "dance_synth.load_audio"
+    bl_label = "Load Audio"
+    bl_options = {"REGISTER", "UNDO"}
+    filter_glob: StringProperty(default="*.wav;*.mp3;*.ogg;*.flac", options={"HIDDEN"})
+
+    def execute(self, context):
+        try:
+            secs = dance_scene.load_audio(context, self.filepath)
+        except DanceSynthError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        s = _settings(context)
+        s.audio_path, s.source = self.filepath, "AUDIO"
+        self.report({"INFO"}, f"Loaded {secs:.1f} s of audio; the melody line is on the scene's 'dance_melody' curve")
+        return {"FINISHED"}
+
+
+class DANCE_SYNTH_OT_load_midi(bpy.types.Operator, ImportHelper):
+    """Load a MIDI file: its note onsets become the melody line"""
+    bl_idname = "dance_synth.load_midi"
+    bl_label = "Load MIDI"
+    bl_options = {"REGISTER", "UNDO"}
+    filter_glob: StringProperty(default="*.mid;*.midi", options={"HIDDEN"})
+
+    def execute(self, context):
+        try:
+            secs = dance_scene.load_midi(context, self.filepath)
+        except DanceSynthError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        s = _settings(context)
+        s.midi_path, s.source = self.filepath, "MIDI"
+        self.report({"INFO"}, f"Loaded {secs:.1f} s of MIDI")
+        return {"FINISHED"}
+
+
+class DANCE_SYNTH_OT_melody_reset(bpy.types.Operator):
+    """Rewrite the melody curve from the loaded audio or MIDI file (drops your edits)"""
+    bl_idname = "dance_synth.melody_reset"
+    bl_label = "Reset from Source"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        s = _settings(context)
+        try:
+            if s.source == "MIDI" and s.midi_path:
+                dance_scene.load_midi(context, s.midi_path)
+            elif s.audio_path:
+                line_only = any(st.get("dance_synth_song") for st in
+                                (context.scene.sequence_editor.strips if context.scene.sequence_editor else []))
+                dance_scene.load_audio(context, s.audio_path, add_strip=not line_only)
+            else:
+                self.report({"ERROR"}, "no audio or MIDI file loaded")
+                return {"CANCELLED"}
+        except DanceSynthError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+class DANCE_SYNTH_OT_melody_preset(bpy.types.Operator):
+    """Replace the melody curve by a preset shape over the scene's frame range"""
+    bl_idname = "dance_synth.melody_preset"
+    bl_label = "Apply Preset"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        s = _settings(context)
+        try:
+            dance_scene.apply_preset(context, s.preset, s.preset_tempo, s.seed)
+        except DanceSynthError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        if s.source == "NONE":
+            s.source = "DRAWN"
+        return {"FINISHED"}
+
+
+class DANCE_SYNTH_OT_melody_scale(bpy.types.Operator):
+    """Scale and offset every key of the melody curve"""
+    bl_idname = "dance_synth.melody_scale"
+    bl_label = "Scale/Offset Curve"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        s = _settings(context)
+        try:
+            dance_scene.scale_curve(context, s.melody_scale, s.melody_offset)
+        except DanceSynthError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+class DANCE_SYNTH_OT_melody_draw(bpy.types.Operator):
+    """Draw the melody line: press, drag left to right, release (right-click/Esc cancels)"""
+    bl_idname = "dance_synth.melody_draw"
+    bl_label = "Draw Melody"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return context.area is not None and context.area.type == "GRAPH_EDITOR"
+
+    def invoke(self, context, event):
+        self.points = []
+        self.drawing = False
+        context.window_manager.modal_handler_add(self)
+        context.workspace.status_text_set("Draw melody: press and drag left to right; right-click/Esc cancels")
+        return {"RUNNING_MODAL"}
+
+    def _add(self, context, event):
+        v2d = context.region.view2d
+        x, y = v2d.region_to_view(event.mouse_region_x, event.mouse_region_y)
+        self.points.append((x, y))
+
+    def modal(self, context, event):
+        if event.type in {"RIGHTMOUSE", "ESC"}:
+            context.workspace.status_text_set(None)
+            return {"CANCELLED"}
+        if event.type == "LEFTMOUSE" and event.value == "PRESS":
+            self.drawing = True
+            self._add(context, event)
+        elif event.type == "MOUSEMOVE" and self.drawing:
+            self._add(context, event)
+        elif event.type == "LEFTMOUSE" and event.value == "RELEASE" and self.drawing:
+            context.workspace.status_text_set(None)
+            try:
+                apply_stroke(context.scene, [p[0] for p in self.points], [p[1] for p in self.points])
+            except DanceSynthError as e:
+                self.report({"ERROR"}, str(e))
+                return {"CANCELLED"}
+            _settings(context).source = "DRAWN"
+            context.area.tag_redraw()
+            return {"FINISHED"}
+        return {"RUNNING_MODAL"}
+
+
+def apply_stroke(scene, xs, ys):
+    """Stroke (view coordinates) -> keys replacing that span of the melody curve."""
+    from .core.stroke import merge_keys, stroke_to_keys
+    new = stroke_to_keys(xs, ys)
+    fc = melody_curve.ensure_fcurve(scene)
+    melody_curve.write_keys(fc, merge_keys(melody_curve.read_keys(fc), new))
+
+
+class DANCE_SYNTH_OT_generate(bpy.types.Operator):
+    """Generate dance takes with TC-LSTM onto the dance armature (new actions; Esc cancels)"""
+    bl_idname = "dance_synth.generate"
+    bl_label = "Generate Dance"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def _start(self, context):
+        s = _settings(context)
+        self.job = dance_scene.generation_steps(context, _params(s), s.armature)
+
+    def _finish(self, context, result):
+        arm, actions = result
+        s = _settings(context)
+        s.armature = arm
+        s.take = actions[0].name
+        self.report({"INFO"}, f"Generated {len(actions)} take(s) on {arm.name}: {', '.join(a.name for a in actions)}")
+
+    def execute(self, context):  # synchronous (background mode, scripts)
+        try:
+            self._start(context)
+            while True:
+                next(self.job)
+        except StopIteration as done:
+            self._finish(context, done.value)
+            return {"FINISHED"}
+        except DanceSynthError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+
+    def invoke(self, context, event):
+        if bpy.app.background:
+            return self.execute(context)
+        try:
+            self._start(context)
+        except DanceSynthError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        wm = context.window_manager
+        self.timer = wm.event_timer_add(0.01, window=context.window)
+        wm.progress_begin(0, 100)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def _end(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self.timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            self.job.close()
+            self._end(context)
+            self.report({"WARNING"}, "Generation cancelled; nothing was changed")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        t0 = time.perf_counter()
+        try:
+            while time.perf_counter() - t0 < 0.1:  # keep the UI responsive
+                frac = next(self.job)
+                context.window_manager.progress_update(int(100 * frac))
+                context.workspace.status_text_set(f"Dance Synth: generating {100 * frac:.0f}% (Esc cancels)")
+        except StopIteration as done:
+            self._end(context)
+            self._finish(context, done.value)
+            return {"FINISHED"}
+        except (DanceSynthError, Cancelled) as e:
+            self._end(context)
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        return {"RUNNING_MODAL"}
+
+
+class DANCE_SYNTH_OT_continue(bpy.types.Operator):
+    """Extend the active take from its last 30 frames (a longer dance, or a new melody for the rest)"""
+    bl_idname = "dance_synth.continue_take"
+    bl_label = "Continue Take"
+    bl_options = {"REGISTER", "UNDO"}
+    seconds: FloatProperty(name="Extend by (s)", default=0.0, min=0.0)
+
+    def execute(self, context):
+        s = _settings(context)
+        if s.armature is None:
+            self.report({"ERROR"}, "generate a dance first")
+            return {"CANCELLED"}
+        try:
+            act = dance_scene.continue_take(context, s.armature, _params(s), self.seconds or s.continue_seconds)
+        except DanceSynthError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        s.take = act.name
+        self.report({"INFO"}, f"New take {act.name}")
+        return {"FINISHED"}
+
+
+classes = (DANCE_SYNTH_OT_load_audio, DANCE_SYNTH_OT_load_midi, DANCE_SYNTH_OT_melody_reset,
+           DANCE_SYNTH_OT_melody_preset, DANCE_SYNTH_OT_melody_scale, DANCE_SYNTH_OT_melody_draw,
+           DANCE_SYNTH_OT_generate, DANCE_SYNTH_OT_continue)

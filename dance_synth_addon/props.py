@@ -1,0 +1,91 @@
+"""The add-on's settings: one PropertyGroup on the scene (Scene.dance_synth)."""
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
+                       PointerProperty, StringProperty)
+
+_style_items = []   # Blender needs the enum item list kept alive
+_take_items = []
+
+
+def style_items(self, context):
+    global _style_items
+    try:
+        from .core import synth
+        styles = synth.load_model().styles
+    except Exception as e:  # noqa: BLE001 - a broken weights file must not break the panel
+        _style_items = [("NONE", "No weights", str(e)[:200])]
+        return _style_items
+    _style_items = [(s, s.capitalize(), f"Dance type {s}") for s in styles]
+    return _style_items
+
+
+def take_items(self, context):
+    global _take_items
+    from . import dance_scene
+    arm = self.armature
+    acts = dance_scene.takes_of(arm) if arm else []
+    _take_items = [(a.name, a.name, "Dance take") for a in acts] or [("NONE", "No takes", "")]
+    return _take_items
+
+
+def _take_update(self, context):
+    from . import bake
+    if self.armature and self.take in bpy.data.actions:
+        bake.assign_action(self.armature, bpy.data.actions[self.take])
+
+
+def _is_armature(self, obj):
+    return obj.type == "ARMATURE"
+
+
+class DanceBoneMapItem(bpy.types.PropertyGroup):
+    source: StringProperty(name="Dance bone")
+    target: StringProperty(name="Rig bone")
+
+
+class DanceSynthSettings(bpy.types.PropertyGroup):
+    source: EnumProperty(name="Source", items=[
+        ("NONE", "None (random)", "Random dance: no melody control"),
+        ("AUDIO", "Audio", "Music melody line from an audio file (wav/mp3/ogg/flac)"),
+        ("MIDI", "MIDI", "Melody line from MIDI note onsets"),
+        ("DRAWN", "Drawn", "A melody line drawn or edited in the Graph Editor"),
+    ], default="AUDIO")
+    audio_path: StringProperty(name="Audio", subtype="FILE_PATH")
+    midi_path: StringProperty(name="MIDI", subtype="FILE_PATH")
+    style: EnumProperty(name="Style", items=style_items)
+    seed: IntProperty(name="Seed", default=0, min=0)
+    takes: IntProperty(name="Takes", default=1, min=1, max=16)
+    temperature: FloatProperty(name="Temperature", default=1.0, min=0.0, max=3.0,
+                               description="Sampling temperature: 0 follows the mean, higher is wilder")
+    seconds: FloatProperty(name="Length (s)", default=0.0, min=0.0, max=1800.0,
+                           description="0: the song's length / the scene's frame range")
+    foot_lock: BoolProperty(name="Foot lock", default=True, description="Pin feet while in contact")
+    continue_seconds: FloatProperty(name="Extend by (s)", default=10.0, min=1.0, max=600.0)
+    armature: PointerProperty(name="Dance armature", type=bpy.types.Object, poll=_is_armature)
+    take: EnumProperty(name="Take", items=take_items, update=_take_update)
+    preset: EnumProperty(name="Preset", items=[
+        ("FLAT", "Flat", ""), ("RAMP_UP", "Ramp up", ""), ("RAMP_DOWN", "Ramp down", ""),
+        ("PULSES", "Pulses", "One pulse per bar at the tempo"), ("RANDOM_WALK", "Random walk", "")])
+    preset_tempo: FloatProperty(name="Tempo (BPM)", default=120.0, min=20.0, max=300.0)
+    melody_scale: FloatProperty(name="Scale", default=1.0)
+    melody_offset: FloatProperty(name="Offset", default=0.0)
+    # retargeting
+    target_rig: PointerProperty(name="Target rig", type=bpy.types.Object, poll=_is_armature)
+    root_motion: EnumProperty(name="Root motion", items=[
+        ("BONE", "On the hips bone", "Root translation keyed on the rig's hips/root bone"),
+        ("OBJECT", "On the armature object", "Root translation keyed on the rig object")], default="BONE")
+    foot_cleanup: BoolProperty(name="Clean feet", default=True, description="Pin the rig's feet during contacts")
+    bone_map: CollectionProperty(type=DanceBoneMapItem)
+    bone_map_index: IntProperty()
+    bone_map_preset: StringProperty(name="Bone map preset")
+
+
+classes = (DanceBoneMapItem, DanceSynthSettings)
+
+
+def register():
+    bpy.types.Scene.dance_synth = PointerProperty(type=DanceSynthSettings)
+
+
+def unregister():
+    del bpy.types.Scene.dance_synth
