@@ -264,7 +264,7 @@ def write(path, skel, local_rot, root_pos, fps, order="ZXY"):
     emit(0, 0)
     out.append("MOTION")
     out.append(f"Frames: {F}")
-    out.append(f"Frame Time: {1.0 / fps:.8f}")
+    out.append(f"Frame Time: {1.0 / fps:.10f}")
     order_dfs = []
 
     def dfs(j):

@@ -52,7 +52,7 @@ def parse_notes(raw, name="<midi>"):
             raise MidiError(f"{name}: zero ticks per quarter note")
         sec_per_tick_fixed = None
     pos = 8 + hlen
-    notes, tempos = [], [(0, 500000)]
+    notes, tempos = [], []  # default tempo 120 BPM until a tempo event
     n_events = 0
     for _ in range(ntrk):
         if pos + 8 > len(raw):
@@ -105,7 +105,7 @@ def parse_notes(raw, name="<midi>"):
         pos += 8 + size
     if not notes:
         raise MidiError(f"{name}: MIDI file has no notes")
-    tempos.sort()
+    tempos.sort(key=lambda e: e[0])  # stable: events at one tick keep file order
     notes.sort()
 
     def tick_to_s(t_query):

@@ -1,0 +1,111 @@
+"""Melody lines: numpy onset strength vs librosa, dance melody line, control signal, scaling."""
+import os
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from dance_synth_addon.core import audio, melody, midi
+from dance_synth_addon.core.errors import MelodyError
+
+librosa = pytest.importorskip("librosa", reason="librosa is the reference for onset strength")
+
+
+def compare(y, sr):
+    ours, rate = melody.onset_strength(y, sr)
+    ref = librosa.onset.onset_strength(y=y, sr=sr)
+    assert rate == sr / 512
+    assert ours.shape == ref.shape
+    r = np.corrcoef(ours, ref)[0, 1]
+    err = np.abs(ours - ref).max() / max(ref.max(), 1e-9)
+    print(f"onset strength vs librosa at {sr} Hz: r = {r:.6f}, max error = {err:.2e} of the peak")
+    return r, err
+
+
+def test_onset_strength_matches_librosa_on_example_song():
+    y, sr = audio.load(os.path.join(ROOT, "examples", "example_song.wav"))
+    r, err = compare(y, sr)
+    assert r > 0.99999 and err < 1e-4
+
+
+def test_onset_strength_matches_librosa_on_synthetic_signals():
+    rng = np.random.default_rng(0)
+    sr = 44100
+    t = np.arange(sr * 4) / sr
+    y = (np.sin(2 * np.pi * 330 * t) * (np.sin(2 * np.pi * 1.7 * t) > 0.3)
+         + 0.2 * rng.normal(size=t.size) * (t % 0.5 < 0.05)).astype(np.float32)
+    r, err = compare(y, sr)
+    assert r > 0.99999 and err < 1e-4
+    r, err = compare(rng.normal(size=16000).astype(np.float32), 16000)
+    assert r > 0.9999 and err < 1e-4
+
+
+def test_onset_strength_chunking_does_not_change_the_result():
+    rng = np.random.default_rng(1)
+    y = rng.normal(size=22050 * 3).astype(np.float32)
+    a, _ = melody.onset_strength(y, 22050, chunk_frames=2048)
+    b, _ = melody.onset_strength(y, 22050, chunk_frames=17)
+    assert np.allclose(a, b, atol=1e-5)
+
+
+def test_silence_gives_a_flat_line_and_still_maps():
+    y = np.zeros(22050 * 2, np.float32)
+    line = melody.music_melody_line(y, 22050, 30.0)
+    assert line.shape == (60,) and np.all(line == 0)
+    out = melody.fit_to_style(line, {"mean": 3.0, "p05": 1.0, "p95": 5.0})
+    assert np.all(out == 3.0)
+
+
+def test_dance_melody_line_is_smoothed_sum_of_speeds():
+    T, J = 90, 4
+    pos = np.zeros((T, J, 3))
+    pos[:, 0, 0] = np.arange(T) * 0.1      # 3 m/s at 30 fps
+    pos[:, 2, 1] = np.arange(T) * 0.05     # 1.5 m/s
+    line = melody.dance_melody_line(pos, 30.0, [0, 1, 2])
+    assert np.allclose(line, 4.5)
+    assert np.allclose(melody.dance_melody_line(pos, 30.0, [1, 3]), 0.0)
+
+
+def test_control_signal_definition():
+    fps = 30.0
+    line = np.arange(100, dtype=float)          # L(t) = t
+    c = melody.control_signal(line, fps)
+    assert c.shape == (100, 12)
+    assert np.allclose(c[0], np.arange(1, 13) * 2.5)   # L(t + k * 1/12 s) - L(t)
+    assert np.allclose(c[-1], 0.0)                     # holds the last value past the end
+
+
+def test_fit_to_style_maps_percentiles():
+    x = np.linspace(-7, 3, 1001)
+    out = melody.fit_to_style(x, {"mean": 3.0, "p05": 2.0, "p95": 6.0})
+    assert np.isclose(np.percentile(out, 5), 2.0) and np.isclose(np.percentile(out, 95), 6.0)
+
+
+@pytest.mark.parametrize("bad", [[], [np.nan, 1.0], [np.inf]])
+def test_bad_curves_raise(bad):
+    with pytest.raises(MelodyError):
+        melody.fit_to_style(bad, {"mean": 3.0, "p05": 2.0, "p95": 6.0})
+
+
+def test_midi_melody_line_peaks_at_notes(tmp_path):
+    p = tmp_path / "n.mid"
+    midi.write_notes(str(p), [(0.5, 0.1, 0, 60, 100), (1.5, 0.1, 0, 62, 50)], tempo_us=400000)
+    t, v = midi.read_notes(str(p))
+    assert np.allclose(t, [0.5, 1.5], atol=1e-3) and v == [100, 50]
+    line = melody.notes_melody_line(t, v, 30.0)
+    assert abs(np.argmax(line) - 15) <= 1 and line[45] < line[15]
+
+
+def test_presets_and_csv(tmp_path):
+    for k in melody.PRESETS:
+        c = melody.preset_curve(k, 300, 30.0, 120.0, seed=1)
+        assert c.shape == (300,) and np.all(np.isfinite(c))
+    pulses = melody.preset_curve("PULSES", 300, 30.0, 120.0)
+    assert pulses.max() > 0.9 and pulses.min() < 0.1
+    p = tmp_path / "m.csv"
+    p.write_text("time_seconds,value\n0,0\n1,1\n2,0\n")
+    t, v = melody.read_melody_csv(str(p))
+    assert list(t) == [0, 1, 2] and list(v) == [0, 1, 0]
+    p.write_text("time_seconds,value\n0,0\n1,abc\n")
+    with pytest.raises(MelodyError, match="line 3"):
+        melody.read_melody_csv(str(p))
