@@ -55,7 +55,7 @@ PRESETS = {
     "cpu": Config(preset="cpu", lstm_hidden=256, seq_len=240, batch=32, epochs=150, max_minutes=95.0),
     # for tests: seconds
     "tiny": Config(preset="tiny", channels=16, code=32, dilations=(1, 2, 4), lstm_hidden=16,
-                   seq_len=64, seed_frames=8, batch=4, epochs=3),
+                   seq_len=64, seed_frames=8, batch=4, epochs=3, lr=3e-3, lr_drop_at=0.9),
 }
 
 

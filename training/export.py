@@ -51,11 +51,11 @@ def build_meta(ck):
     }
 
 
-def export(ckpt_path, out_path, log=print):
+def export(ckpt_path, out_path, data_dir=data_mod.DATA_DIR, log=print):
     ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
     tensors = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in ck["model"].items()}
     cfg = ck["config"]
-    _, seqs, _ = data_mod.load_dataset(cfg["fps"], log=lambda *_: None)
+    _, seqs, _ = data_mod.load_dataset(cfg["fps"], data_dir, log=lambda *_: None)
     seqs = [d for d in seqs if d["style"] in cfg["styles"]]
     clips, ids = seed_clips(seqs, cfg["styles"], cfg["seed_frames"], np.random.default_rng(0))
     tensors["seeds"] = clips
@@ -74,5 +74,6 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("checkpoint")
     ap.add_argument("--out", default=wmod.DEFAULT_PATH)
+    ap.add_argument("--data-dir", default=data_mod.DATA_DIR)
     a = ap.parse_args()
-    export(a.checkpoint, a.out)
+    export(a.checkpoint, a.out, a.data_dir)

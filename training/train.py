@@ -226,8 +226,9 @@ def main(argv=None):
         lr = cfg.lr * (0.1 if epoch >= int(cfg.lr_drop_at * cfg.epochs) else 1.0)
         for g in opt.param_groups:
             g["lr"] = lr
-        wins = make_windows(train, cfg.seq_len, rng)
-        order = np.random.default_rng(cfg.seed + epoch).permutation(len(wins))  # same on every rank
+        ep_rng = np.random.default_rng(cfg.seed + epoch)  # same windows and order on every rank
+        wins = make_windows(train, cfg.seq_len, ep_rng)
+        order = ep_rng.permutation(len(wins))
         wins = [wins[i] for i in order][rank::world]
         n_batches = max(1, math.ceil(len(wins) / cfg.batch))
         if ddp:  # every rank must run the same number of steps

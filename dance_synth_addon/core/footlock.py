@@ -11,10 +11,12 @@ BLEND_FRAMES = 4
 MIN_CONTACT_FRAMES = 3
 
 
-def two_bone_ik(a, b, c, t, a_gr, b_gr, a_lr, b_lr, eps=1e-4):
+def two_bone_ik(a, b, c, t, a_gr, b_gr, a_lr, b_lr, hinge=None, eps=1e-4):
     """Rotate the chain a-b-c (hip, knee, ankle) so c reaches t. Arrays (N, 3) / (N, 4).
 
-    a_gr/b_gr world rotations of a and b, a_lr/b_lr their local rotations; returns new a_lr, b_lr.
+    a_gr/b_gr world rotations of a and b, a_lr/b_lr their local rotations; hinge (N, 3) is the
+    bend axis to use where the limb is straight (cross(c - a, b - a) of a correctly bent limb).
+    Returns new a_lr, b_lr.
     """
     def n(v):
         return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
@@ -30,14 +32,18 @@ def two_bone_ik(a, b, c, t, a_gr, b_gr, a_lr, b_lr, eps=1e-4):
     ac_at_0 = angle(c - a, t - a)
     ac_ab_1 = np.arccos(np.clip((lcb ** 2 - lab ** 2 - lat ** 2) / (-2 * lab * lat), -1.0, 1.0))
     ba_bc_1 = np.arccos(np.clip((lat ** 2 - lab ** 2 - lcb ** 2) / (-2 * lab * lcb), -1.0, 1.0))
-    axis0 = n(np.cross(c - a, b - a))
+    axis0 = np.cross(c - a, b - a)
+    if hinge is not None:  # straight limb: the bend plane is undefined, use the joint's hinge
+        w = np.clip(np.linalg.norm(axis0, axis=-1, keepdims=True) / (1e-2 * lab[:, None] * lcb[:, None]), 0, 1)
+        axis0 = w * n(axis0) + (1 - w) * n(hinge)
+    axis0 = n(axis0)
     axis1 = np.cross(c - a, t - a)
     # already on target: any axis works, the angle is zero
     axis1 = np.where(np.linalg.norm(axis1, axis=-1, keepdims=True) < 1e-9, axis0, n(axis1))
     r0 = quat.from_axis_angle(quat.rotate(quat.inv(a_gr), axis0), ac_ab_1 - ac_ab_0)
     r1 = quat.from_axis_angle(quat.rotate(quat.inv(b_gr), axis0), ba_bc_1 - ba_bc_0)
     r2 = quat.from_axis_angle(quat.rotate(quat.inv(a_gr), axis1), ac_at_0)
-    return quat.normalize(quat.mul(a_lr, quat.mul(r0, r2))), quat.normalize(quat.mul(b_lr, r1))
+    return quat.normalize(quat.mul(a_lr, quat.mul(r2, r0))), quat.normalize(quat.mul(b_lr, r1))
 
 
 def contact_segments(c, min_len=MIN_CONTACT_FRAMES):
@@ -84,8 +90,9 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0):
         if not np.any(need):
             continue
         ankle_world = grot[:, ankle].copy()
+        hinge = quat.rotate(grot[:, knee], np.broadcast_to([-1.0, 0.0, 0.0], (T, 3)))  # knees bend forward
         a_lr, b_lr = two_bone_ik(pos[:, hip], pos[:, knee], pos[:, ankle], goal,
-                                 grot[:, hip], grot[:, knee], rot[:, hip], rot[:, knee])
+                                 grot[:, hip], grot[:, knee], rot[:, hip], rot[:, knee], hinge)
         rot[need, hip] = a_lr[need]
         rot[need, knee] = b_lr[need]
         # keep the foot's world orientation so the toes stay where they were

@@ -1,0 +1,135 @@
+"""generate(): determinism, bad input, random and controlled modes, foot lock, stroke logic, CLI."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from dance_synth_addon.core import footlock, quat, stroke, synth
+from dance_synth_addon.core.errors import InputError, MelodyError
+from dance_synth_addon.core.skeleton import Skeleton, fk
+
+
+def test_same_seed_same_motion_bit_for_bit(tiny_model):
+    a = synth.generate("waltz", 3.0, seed=7, takes=2, model=tiny_model)
+    b = synth.generate("waltz", 3.0, seed=7, takes=2, model=tiny_model)
+    c = synth.generate("waltz", 3.0, seed=8, takes=2, model=tiny_model)
+    for x, y in zip(a, b):
+        assert np.array_equal(x.local_rot, y.local_rot) and np.array_equal(x.root_pos, y.root_pos)
+    assert not np.array_equal(a[0].local_rot, c[0].local_rot)
+    assert not np.array_equal(a[0].local_rot, a[1].local_rot)   # takes differ
+    assert a[0].frames == 90 and a[0].name == "waltz_s7_t1"
+
+
+def test_melody_switches_control_on(tiny_model):
+    flat = synth.generate("waltz", 2.0, seed=1, model=tiny_model)[0]
+    ramp = synth.generate("waltz", 2.0, seed=1, model=tiny_model, melody=np.linspace(0, 1, 60))[0]
+    assert not np.allclose(flat.local_rot, ramp.local_rot)
+    assert ramp.requested is not None and np.isclose(np.percentile(ramp.requested, 95), 5.0)
+    # a flat curve (silence) is valid and still dances
+    still = synth.generate("waltz", 2.0, seed=1, model=tiny_model, melody=np.zeros(60))[0]
+    assert np.all(np.isfinite(still.local_rot))
+
+
+@pytest.mark.parametrize("kw,err,msg", [
+    (dict(style="tango"), InputError, "valid styles: waltz, salsa"),
+    (dict(seconds=0), InputError, "positive"),
+    (dict(seconds=-3), InputError, "positive"),
+    (dict(seconds=float("nan")), InputError, "positive"),
+    (dict(seconds=0.1), InputError, "at least"),
+    (dict(seconds=3600), InputError, "at most 30 minutes"),
+    (dict(takes=17), InputError, "1 to 16"),
+    (dict(takes=0), InputError, "1 to 16"),
+    (dict(temperature=-1), InputError, "temperature"),
+    (dict(melody=[]), MelodyError, "empty"),
+    (dict(melody=[0.0, np.nan, 1.0]), MelodyError, "NaN"),
+])
+def test_bad_input(tiny_model, kw, err, msg):
+    args = dict(style="waltz", seconds=2.0, model=tiny_model)
+    args.update(kw)
+    with pytest.raises(err, match=msg):
+        synth.generate(**args)
+
+
+def test_cancel_and_progress(tiny_model):
+    seen = []
+    synth.generate("salsa", 10.0, model=tiny_model, progress=seen.append)
+    assert seen[-1] == 1.0 and all(0 <= f <= 1 for f in seen) and len(seen) > 2
+    from dance_synth_addon.core.errors import Cancelled
+    with pytest.raises(Cancelled):
+        synth.generate("salsa", 10.0, model=tiny_model, cancel=lambda: True)
+
+
+def test_two_bone_ik_reaches_target():
+    rng = np.random.default_rng(0)
+    skel = Skeleton.default()
+    J = len(skel.names)
+    T = 50
+    rot = quat.exp(rng.normal(0, 0.3, (T, J, 3)))
+    root = np.zeros((T, 3))
+    pos, grot = fk(skel, rot, root)
+    i = skel.index
+    h, k, a = i["LeftUpLeg"], i["LeftLeg"], i["LeftFoot"]
+    target = pos[:, a] + rng.normal(0, 0.05, (T, 3))
+    a_lr, b_lr = footlock.two_bone_ik(pos[:, h], pos[:, k], pos[:, a], target, grot[:, h], grot[:, k], rot[:, h], rot[:, k])
+    rot2 = rot.copy()
+    rot2[:, h], rot2[:, k] = a_lr, b_lr
+    p2, _ = fk(skel, rot2, root)
+    reach = np.linalg.norm(target - pos[:, h], axis=-1) < 0.86 - 1e-3
+    assert np.abs(p2[reach, a] - target[reach]).max() < 1e-6
+
+
+def test_foot_lock_reduces_sliding():
+    skel = Skeleton.default()
+    J = len(skel.names)
+    T = 60
+    rot = quat.identity((T, J))
+    root = np.zeros((T, 3))
+    root[:, 1] = 0.80                              # knees can bend: the pinned feet are reachable
+    root[:, 2] = np.linspace(0, 0.3, T)           # the body drifts while the feet should stay
+    contacts = np.ones((T, 2))
+    before = footlock.foot_skate(skel, rot, root, contacts, 30.0)
+    locked = footlock.lock_feet(skel, rot, root, contacts)
+    after = footlock.foot_skate(skel, locked, root, contacts, 30.0)
+    print(f"foot skate during contact: {before:.3f} -> {after:.3f} m/s")
+    assert before > 0.1 and after < 0.002
+    p, _ = fk(skel, locked, root)
+    i = skel.index
+    mid = 0.5 * (p[:, i["LeftUpLeg"]] + p[:, i["LeftFoot"]])
+    assert np.all(p[:, i["LeftLeg"], 2] > mid[:, 2])   # knees bend forward, not backward
+
+
+def test_stroke_to_keys_and_merge():
+    xs = [10.2, 12.0, 11.0, 20.7, 30.1]
+    ys = [0.0, 1.0, 0.5, 1.0, 0.0]
+    keys = stroke.stroke_to_keys(xs, ys)
+    assert keys[0, 0] == 11 and keys[-1, 0] == 30 and np.all(np.diff(keys[:, 0]) == 1)
+    old = np.column_stack([np.arange(0, 50, 5.0), np.full(10, 9.0)])
+    merged = stroke.merge_keys(old, keys)
+    inside = (merged[:, 0] >= 11) & (merged[:, 0] <= 30)
+    assert np.all(merged[inside, 1] < 2) and np.all(merged[~inside, 1] == 9.0)
+    assert np.all(np.diff(merged[:, 0]) > 0)
+    with pytest.raises(MelodyError):
+        stroke.stroke_to_keys([5.0, 5.4], [0.0, 1.0])
+
+
+def test_cli_generate_and_styles(tmp_path, tiny_weights_path):
+    env = dict(os.environ, PYTHONPATH=ROOT)
+    out = tmp_path / "take.bvh"
+    r = subprocess.run([sys.executable, "-m", "dance_synth_addon.core", "generate", "--midi",
+                        os.path.join(ROOT, "examples", "example_song.mid"), "--style", "salsa", "--seconds", "3",
+                        "--takes", "2", "--out", str(out), "--json", str(tmp_path / "s.json"),
+                        "--weights", tiny_weights_path], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "take_1.bvh").exists() and (tmp_path / "take_2.bvh").exists()
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert [t["frames"] for t in s["takes"]] == [90, 90]
+    r = subprocess.run([sys.executable, "-m", "dance_synth_addon.core", "generate", "--style", "nope",
+                        "--out", str(out), "--weights", tiny_weights_path], env=env, capture_output=True, text=True)
+    assert r.returncode == 2 and "valid styles: waltz, salsa" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "dance_synth_addon.core", "styles", "--weights", tiny_weights_path],
+                       env=env, capture_output=True, text=True)
+    assert r.stdout.split() == ["waltz", "salsa"]

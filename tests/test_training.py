@@ -1,0 +1,183 @@
+"""training/: loaders on small fixtures the tests write, bad-input errors, a smoke training run
+whose loss falls, export -> load round trip, and DDP (torchrun, gloo) with a tiny config."""
+import gzip
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="training needs torch")
+from conftest import ROOT  # noqa: E402
+from dance_synth_addon.core import bvh, quat, synth  # noqa: E402
+from dance_synth_addon.core.errors import DataError  # noqa: E402
+from dance_synth_addon.core.skeleton import Skeleton, fk  # noqa: E402
+from training import data as D  # noqa: E402
+
+SK = Skeleton.default()
+
+
+def dance(T, seed):
+    rng = np.random.default_rng(seed)
+    J = len(SK.names)
+    w = np.cumsum(rng.normal(0, 0.04, (T, J, 3)), axis=0) * 0.5
+    w[:, 0] *= 0.3
+    rot = quat.exp(w)
+    rot[:, 0] = quat.mul(quat.from_yaw(np.linspace(0, 2, T)), rot[:, 0])
+    root = np.column_stack([np.sin(np.arange(T) / 40), 0.95 + 0.02 * np.sin(np.arange(T) / 5), np.arange(T) / 200])
+    return rot, root
+
+
+def tang_points(rot, root):
+    """The 23 Tang points from a dance-skeleton motion (side A = right, as in the real data)."""
+    pos, grot = fk(SK, rot, root)
+    i = SK.index
+    P = lambda n: pos[:, i[n]]  # noqa: E731
+    up = quat.rotate(grot[:, i["Head"]], np.broadcast_to([0, 0.12, 0], (len(pos), 3)))
+    fwd = quat.rotate(grot[:, i["LeftHand"]], np.broadcast_to([0, 0, 0.05], (len(pos), 3)))
+    fwd_r = quat.rotate(grot[:, i["RightHand"]], np.broadcast_to([0, 0, 0.05], (len(pos), 3)))
+    pts = np.zeros((len(pos), 23, 3))
+    pts[:, 0] = P("Head") + up
+    pts[:, 1] = P("Head") + 0.5 * up
+    pts[:, 2] = P("Spine")
+    for base, side, extra_idx, extra in ((3, "Right", 22, fwd_r), (12, "Left", 21, fwd)):
+        pts[:, base] = P(side + "Arm")
+        pts[:, base + 1] = P(side + "ForeArm")
+        pts[:, base + 2] = P(side + "Hand")
+        pts[:, base + 3] = P(side + "Hand") + quat.rotate(grot[:, i[side + "Hand"]], np.broadcast_to(SK.tips[side + "Hand"], (len(pos), 3)))
+        pts[:, extra_idx] = P(side + "Hand") + extra
+    for base, side in ((7, "Right"), (16, "Left")):
+        pts[:, base] = P(side + "UpLeg")
+        pts[:, base + 1] = P(side + "Leg")
+        pts[:, base + 2] = P(side + "Foot")
+        pts[:, base + 3] = P(side + "Toe")
+        pts[:, base + 4] = P(side + "Foot") + (P(side + "Toe") - P(side + "Foot")) * np.array([1, 0, -0.3])
+    return pts
+
+
+def write_tang(folder, T, seed):
+    os.makedirs(folder)
+    rot, root = dance(T, seed)
+    pts = tang_points(rot, root) * 100.0
+    center = pts[:, 2].copy()
+    with gzip.open(os.path.join(folder, "skeletons.json.gz"), "wt") as f:
+        json.dump({"length": T, "center": center.tolist(), "skeletons": (pts - center[:, None]).tolist()}, f)
+    with open(os.path.join(folder, "config.json"), "w") as f:
+        json.dump({"start_position": seed, "end_position": seed + T}, f)
+    return rot, root
+
+
+DAZ = [("hip", -1, [0, 0, 0]), ("abdomen", 0, [0, 0.1, 0]), ("chest", 1, [0, 0.15, 0]), ("neck", 2, [0, 0.2, 0]),
+       ("head", 3, [0, 0.08, 0])]
+for s, x in (("l", 1), ("r", -1)):
+    n = len(DAZ)
+    DAZ += [(f"{s}Collar", 2, [x * 0.03, 0.18, 0]), (f"{s}Shldr", n, [x * 0.15, 0, 0]), (f"{s}ForeArm", n + 1, [x * 0.28, 0, 0]),
+            (f"{s}Hand", n + 2, [x * 0.25, 0, 0]), (f"{s}Mid1", n + 3, [x * 0.08, 0, 0]), (f"{s}Index1", n + 3, [x * 0.07, 0, 0.03]),
+            (f"{s}Pinky1", n + 3, [x * 0.06, 0, -0.03])]
+for s, x in (("l", 1), ("r", -1)):
+    n = len(DAZ)
+    DAZ += [(f"{s}Thigh", 0, [x * 0.09, -0.05, 0]), (f"{s}Shin", n, [0, -0.42, 0]), (f"{s}Foot", n + 1, [0, -0.4, 0])]
+
+
+def write_daz_bvh(path, T, seed):
+    sk = Skeleton([d[0] for d in DAZ], [d[1] for d in DAZ], [d[2] for d in DAZ],
+                  {"head": [0, 0.1, 0], "lMid1": [0.03, 0, 0], "rMid1": [-0.03, 0, 0], "lIndex1": [0.03, 0, 0],
+                   "rIndex1": [-0.03, 0, 0], "lPinky1": [0.03, 0, 0], "rPinky1": [-0.03, 0, 0],
+                   "lFoot": [0, -0.05, 0.12], "rFoot": [0, -0.05, 0.12]})
+    rng = np.random.default_rng(seed)
+    w = np.cumsum(rng.normal(0, 0.03, (T, len(DAZ), 3)), axis=0) * 0.4
+    root = np.column_stack([np.zeros(T), np.full(T, 0.88), np.arange(T) / 300])
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    bvh.write(path, sk, quat.exp(w), root, 120.0)
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("data")
+    write_tang(str(d / "tang2018" / "DANCE_W_1"), 400, 1)
+    write_tang(str(d / "tang2018" / "DANCE_W_22"), 300, 2)   # a validation sequence
+    write_tang(str(d / "tang2018" / "DANCE_C_2"), 300, 3)
+    write_tang(str(d / "tang2018" / "DANCE_C_9"), 20, 4)     # too short: listed as skipped
+    write_daz_bvh(str(d / "cmu_salsa" / "60" / "60_01_scaled.bvh"), 1200, 5)
+    write_daz_bvh(str(d / "cmu_salsa" / "60" / "60_14_scaled.bvh"), 800, 6)
+    return str(d)
+
+
+def test_tang_loader_decides_sides_and_fk_reproduces_positions(data_dir):
+    seq = D.read_tang(os.path.join(data_dir, "tang2018", "DANCE_W_1"))
+    assert seq.style == "waltz" and seq.a_is_left is False
+    m = D.to_skeleton(seq, SK, 30.0)
+    print(f"Tang fixture FK error: {100 * m['fk_error_own_m']:.3f} cm on its own body")
+    # not zero: Tang has no chest point, so the chest is interpolated between spine and neck
+    assert m["fk_error_own_m"] < 0.02
+
+
+def test_build_dataset_lists_skips_and_splits(data_dir):
+    skel, seqs, summary = D.build_dataset(30.0, data_dir, log=lambda *_: None)
+    names = {d["name"] for d in seqs}
+    assert "DANCE_C_9" not in names and any("DANCE_C_9" in p for p, _ in summary["skipped"])
+    assert {"60_01", "60_01~m", "DANCE_W_22"} <= names
+    assert {d["name"] for d in seqs if d["valid"]} == {"DANCE_W_22", "DANCE_W_22~m", "60_14", "60_14~m"}
+    salsa = [d for d in seqs if d["name"] == "60_01"][0]
+    assert abs(len(salsa["features"]) - 300) <= 1        # 1200 frames at 120 fps -> 30 fps
+    assert all(np.all(np.isfinite(d["features"])) for d in seqs)
+
+
+@pytest.mark.parametrize("content,msg", [
+    ({"center": [[0, 0, 0]]}, "missing key 'skeletons'"),
+    ({"skeletons": [[[0, 0, 0]] * 23], "center": [[0, float("nan"), 0]]}, "NaN"),
+    ({"skeletons": [[[0, 0, 0]] * 22], "center": [[0, 0, 0]]}, "expected skeletons"),
+])
+def test_bad_tang_json(tmp_path, content, msg):
+    f = tmp_path / "DANCE_W_5"
+    f.mkdir()
+    (f / "skeletons.json").write_text(json.dumps(content).replace("NaN", "NaN"))
+    with pytest.raises(DataError, match=msg) as e:
+        D.read_tang(str(f))
+    assert "DANCE_W_5" in str(e.value)
+
+
+def test_bad_bvh_names_file_and_line(tmp_path, data_dir):
+    src = os.path.join(data_dir, "cmu_salsa", "60", "60_01_scaled.bvh")
+    lines = open(src).read().splitlines()
+    p = tmp_path / "60_02_scaled.bvh"
+    p.write_text("\n".join(lines[:-5] + ["1 2 3"]))
+    with pytest.raises(DataError, match=r"60_02_scaled\.bvh, line \d+"):
+        D.read_source("salsa", str(p))
+
+
+def test_smoke_training_loss_falls_export_and_load(tmp_path, data_dir):
+    from training import export, train
+    run = str(tmp_path / "run")
+    hist = train.main(["--preset", "tiny", "--run", run, "--data-dir", data_dir, "--epochs", "12"])
+    first, last = hist[0]["train_nll"], hist[-1]["train_nll"]
+    print(f"tiny training: train NLL {first:.3f} -> {last:.3f}, val {hist[-1]['val_nll']:.3f}")
+    assert last < first - 0.05 and np.isfinite(hist[-1]["val_nll"])
+    assert os.path.exists(os.path.join(run, "loss.csv")) and os.path.exists(os.path.join(run, "loss.png"))
+    # resume continues from the checkpoint
+    hist2 = train.main(["--preset", "tiny", "--run", run, "--data-dir", data_dir, "--epochs", "13"])
+    assert len(hist2) == 13 and hist2[:12] == hist
+    out = str(tmp_path / "w.npz")
+    export.export(os.path.join(run, "last.pt"), out, data_dir, log=lambda *_: None)
+    model = synth.Model(out)
+    assert model.styles == ["waltz", "rumba", "chacha", "tango", "modern", "salsa"]
+    assert model.meta["training"]["epochs"] == 13
+    m = synth.generate("salsa", 2.0, seed=1, model=model)[0]
+    assert np.all(np.isfinite(m.local_rot)) and m.frames == 60
+
+
+def test_ddp_torchrun_two_processes(tmp_path, data_dir):
+    torchrun = shutil.which("torchrun", path=os.path.dirname(sys.executable))
+    if torchrun is None:
+        pytest.skip("torchrun not found beside the Python running the tests")
+    run = str(tmp_path / "ddp")
+    env = dict(os.environ, PYTHONPATH=ROOT, OMP_NUM_THREADS="1")
+    r = subprocess.run([torchrun, "--standalone", "--nproc_per_node=2", os.path.join(ROOT, "training", "train.py"),
+                        "--preset", "tiny", "--run", run, "--data-dir", data_dir, "--epochs", "2"],
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    ck = torch.load(os.path.join(run, "last.pt"), weights_only=False)
+    assert ck["epoch"] == 2 and len(ck["history"]) == 2
