@@ -1,0 +1,118 @@
+"""Inference speed and memory: numpy streaming TC-LSTM vs torch eager step-by-step, same weights.
+
+    python benchmarks/inference.py [--weights PATH] [--long-minutes 20]
+
+Prints a table: frames/s and real-time factor for 60 s of dance at the model rate (1 and 4
+takes), time per step, peak memory, time to load the weights; and the memory of a long dance.
+Runs on one core (BLAS threads pinned to 1 before numpy loads). Never asserts a time.
+"""
+import os
+
+for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[v] = "1"
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import tracemalloc  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+from dance_synth_addon.core import synth, weights as W  # noqa: E402
+
+
+def numpy_run(model, seconds, takes):
+    t0 = time.perf_counter()
+    synth.generate(model.styles[0], seconds, seed=0, takes=takes, model=model, foot_lock=False)
+    return time.perf_counter() - t0
+
+
+def numpy_steps_only(model, n, takes):
+    net = model.net
+    state = net.init_state(takes)
+    x = np.zeros((takes, net.D), np.float32)
+    cond = np.zeros((1, n, net.cond_dim), np.float32)
+    cts = [c[0] for c in net.cond_terms(cond)]
+    t0 = time.perf_counter()
+    for t in range(n):
+        mu, ls, lg = net.step(state, x, [np.broadcast_to(c[t], (takes, c.shape[1])) for c in cts])
+        x[:, :-2] = mu
+    return time.perf_counter() - t0
+
+
+def torch_steps(tensors, meta, n, takes):
+    import torch
+    torch.set_num_threads(1)
+    from training.config import Config
+    from training.model import TCLSTM
+    cfg = Config.from_dict(meta["config"])
+    D = len(meta["norm_mean"])
+    m = TCLSTM(cfg, D, len(meta["styles"]))
+    m.load_state_dict({k: torch.from_numpy(v) for k, v in tensors.items() if k not in ("seeds", "seed_styles")})
+    m.eval()
+    # receptive field of the encoder: the window an eager step must re-run
+    R = 2 * (cfg.input_kernel - 1) + sum((cfg.res_kernel - 1) * d for d in cfg.dilations) + 1
+    hist = torch.zeros(takes, R, D)
+    cond = torch.zeros(takes, R, m.cond_dim)
+    state = None
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        for t in range(n):
+            code = m.encode(hist, cond)[:, -1:]
+            y, state = m.lstm(code, state)
+            out = m.head(y)[:, 0]
+            nxt = torch.cat([out[:, :D - 2], torch.zeros(takes, 2)], dim=1)
+            hist = torch.cat([hist[:, 1:], nxt[:, None]], dim=1)
+    return time.perf_counter() - t0, R
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--weights", default=W.DEFAULT_PATH)
+    ap.add_argument("--long-minutes", type=float, default=20.0)
+    ap.add_argument("--seconds", type=float, default=60.0)
+    a = ap.parse_args()
+    t0 = time.perf_counter()
+    tensors, meta = W.load(a.weights)
+    load_s = time.perf_counter() - t0
+    model = synth.Model(a.weights)
+    fps = model.fps
+    n = int(a.seconds * fps)
+    rows = []
+    for takes in (1, 4):
+        tracemalloc.start()
+        dt = numpy_run(model, a.seconds, takes)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        steps = numpy_steps_only(model, n, takes)
+        try:
+            tt, R = torch_steps(tensors, meta, n, takes)
+        except ImportError:
+            tt, R = float("nan"), 0
+        rows.append((takes, dt, steps, tt, peak))
+    print(f"weights: {os.path.relpath(a.weights, ROOT)} ({os.path.getsize(a.weights) / 2**20:.1f} MB), "
+          f"load + validate {load_s * 1000:.0f} ms; model rate {fps:g} fps; {a.seconds:g} s = {n} frames; 1 core")
+    print()
+    print("| takes | generate() total s | real-time factor | numpy ms/step | torch eager ms/step | numpy vs torch | peak MB (numpy) |")
+    print("|---|---|---|---|---|---|---|")
+    for takes, dt, steps, tt, peak in rows:
+        print(f"| {takes} | {dt:.2f} | {a.seconds * takes / dt:.0f}x | {steps / n * 1000:.3f} | {tt / n * 1000:.3f} | "
+              f"{tt / steps:.1f}x faster | {peak / 2**20:.0f} |")
+    print(f"\ntorch eager re-runs the encoder over its {R}-frame receptive field each step; numpy streams (ring buffers).")
+    secs = a.long_minutes * 60
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    m = synth.generate(model.styles[0], secs, seed=1, model=model, melody=np.sin(np.arange(int(secs * fps)) / 40.0))[0]
+    dt = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    ok = bool(np.all(np.isfinite(m.local_rot)) and np.all(np.isfinite(m.root_pos)))
+    print(f"\n{a.long_minutes:g}-minute dance with a melody: {dt:.1f} s, peak traced memory {peak / 2**20:.0f} MB "
+          f"({peak / m.frames / 1024:.1f} KB per frame: output arrays grow with length, model state is constant); "
+          f"finite: {ok}; root height {m.root_pos[:, 1].min():.2f}..{m.root_pos[:, 1].max():.2f} m")
+
+
+if __name__ == "__main__":
+    main()
