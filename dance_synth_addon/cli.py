@@ -1,6 +1,7 @@
 """`blender -b [file.blend] -c dance_synth generate ...`: the headless job (register_cli_command).
 
-Same verbs as `python -m dance_synth_addon.core`, plus --render out.mp4 (--engine, --resolution, --frames for PNG stills) and --save out.blend.
+Same verbs as `python -m dance_synth_addon.core`, plus --rig (retarget onto an armature of
+the open file), --render out.mp4 (--engine, --resolution, --frames for PNG stills) and --save out.blend.
 """
 import argparse
 import os
@@ -20,6 +21,8 @@ def build_parser():
     sub = ap.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("generate")
     add_generate_args(g)
+    g.add_argument("--rig", help="retarget onto this armature object of the open .blend")
+    g.add_argument("--root-motion", choices=("bone", "object"), default="bone")
     g.add_argument("--render", help="out.mp4 (video with the song), or a folder/ for PNG frames")
     g.add_argument("--engine", choices=sorted(ENGINES), default="workbench")
     g.add_argument("--resolution", default="1280x720")
@@ -68,8 +71,18 @@ def run(argv, log=print):
         p = dance_scene.GenerateParams(style=args.style, seed=args.seed, takes=args.takes,
                                        temperature=args.temperature, seconds=args.seconds or 0.0,
                                        foot_lock=not args.no_foot_lock, use_melody=use_melody)
+        rig = None
+        if args.rig:  # checked before generating: a typo should not cost a generation
+            rig = bpy.data.objects.get(args.rig)
+            if rig is None or rig.type != "ARMATURE":
+                arms = [o.name for o in bpy.data.objects if o.type == "ARMATURE"]
+                raise DanceSynthError(f"no armature named {args.rig!r} in the file; armatures: {', '.join(arms) or 'none'}")
         arm, actions = dance_scene.generate(context, p)
         log(f"generated {len(actions)} take(s) on {arm.name}: {', '.join(a.name for a in actions)}")
+        if rig is not None:
+            from . import retarget
+            act = retarget.retarget(context, arm, rig, root_motion=args.root_motion.upper())
+            log(f"retargeted onto {rig.name}: action {act.name}")
         if args.out:
             from . import bake
             for a, path in zip(actions, out_paths(args.out, len(actions))):

@@ -62,15 +62,26 @@ def contact_segments(c, min_len=MIN_CONTACT_FRAMES):
     return out
 
 
-def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0):
-    """Pin feet during contacts; returns a new local_rot (root path unchanged)."""
+def leg_chains(skel):
+    """(hip, knee, ankle, toe) joint indices of the left and right legs of the dance skeleton."""
+    return [tuple(skel.index[side + n] for n in ("UpLeg", "Leg", "Foot", "Toe")) for side in ("Left", "Right")]
+
+
+def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=None):
+    """Pin feet during contacts; returns a new local_rot (root path unchanged).
+
+    legs: [(hip, knee, ankle, toe or None)] per contact column (default: the dance skeleton's);
+    hinges: per leg (T, 3) world knee bend axes for straight legs (default: the dance skeleton's
+    knee axis, -X of the knee frame). Works on any Skeleton (a retarget target in rest-relative form too).
+    """
     rot = np.array(local_rot, copy=True)
     T = rot.shape[0]
     pos, grot = fk(skel, rot, root_pos)
     rest = skel.rest_positions()
-    for side, ci in (("Left", 0), ("Right", 1)):
-        hip, knee, ankle, toe = (skel.index[side + n] for n in ("UpLeg", "Leg", "Foot", "Toe"))
-        ankle_min = floor + (rest[ankle, 1] - min(rest[toe, 1], rest[ankle, 1]))  # ankle height when flat
+    legs = legs or leg_chains(skel)
+    for ci, (hip, knee, ankle, toe) in enumerate(legs):
+        low = rest[ankle, 1] if toe is None else min(rest[toe, 1], rest[ankle, 1])
+        ankle_min = floor + (rest[ankle, 1] - low)  # ankle height when the foot is flat
         target = pos[:, ankle].copy()
         weight = np.zeros(T)
         for s, e in contact_segments(contacts[:, ci]):
@@ -83,31 +94,62 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0):
                     if 0 <= f < T and w > weight[f]:
                         weight[f] = w
                         target[f] = p
-        target[:, 1] = np.maximum(target[:, 1], ankle_min)
         goal = pos[:, ankle] * (1 - weight[:, None]) + target * weight[:, None]
         goal[:, 1] = np.maximum(goal[:, 1], ankle_min)
         need = np.linalg.norm(goal - pos[:, ankle], axis=-1) > 1e-5
         if not np.any(need):
             continue
         ankle_world = grot[:, ankle].copy()
-        hinge = quat.rotate(grot[:, knee], np.broadcast_to([-1.0, 0.0, 0.0], (T, 3)))  # knees bend forward
+        if hinges is not None:
+            hinge = hinges[ci]
+        else:  # the dance skeleton's knees bend about -X of the knee frame
+            hinge = quat.rotate(grot[:, knee], np.broadcast_to([-1.0, 0.0, 0.0], (T, 3)))
         a_lr, b_lr = two_bone_ik(pos[:, hip], pos[:, knee], pos[:, ankle], goal,
                                  grot[:, hip], grot[:, knee], rot[:, hip], rot[:, knee], hinge)
         rot[need, hip] = a_lr[need]
         rot[need, knee] = b_lr[need]
         # keep the foot's world orientation so the toes stay where they were
         _, g2 = fk(skel, rot, root_pos)
-        rot[need, ankle] = quat.mul(quat.inv(g2[need, knee]), ankle_world[need])
+        rot[need, ankle] = quat.mul(quat.inv(g2[need, skel.parents[ankle]]), ankle_world[need])
         pos, grot = fk(skel, rot, root_pos)
+        if toe is not None:
+            rot = _lift_toes(skel, rot, root_pos, ankle, toe, floor)
+            pos, grot = fk(skel, rot, root_pos)
     return quat.continuity(rot, axis=0)
 
 
-def foot_skate(skel, local_rot, root_pos, contacts, fps):
+def _lift_toes(skel, rot, root_pos, ankle, toe, floor):
+    """Pitch the foot up where its toe (joint or tip) would go below the floor."""
+    pos, grot = fk(skel, rot, root_pos)
+    name = skel.names[toe]
+    tip = pos[:, toe] + (quat.rotate(grot[:, toe], np.broadcast_to(skel.tips[name], pos[:, toe].shape))
+                         if name in skel.tips else 0.0)
+    low = np.minimum(pos[:, toe, 1], tip[:, 1] if np.ndim(tip) else pos[:, toe, 1])
+    bad = low < floor - 1e-4
+    if not np.any(bad):
+        return rot
+    far = np.where((tip[:, 1] < pos[:, toe, 1])[:, None], tip, pos[:, toe]) if np.ndim(tip) else pos[:, toe]
+    v = far[bad] - pos[bad, ankle]
+    L = np.linalg.norm(v, axis=-1)
+    want_y = np.clip(floor - pos[bad, ankle, 1], -L, L)
+    horiz = v * np.array([1.0, 0.0, 1.0])
+    hn = np.linalg.norm(horiz, axis=-1, keepdims=True)
+    horiz = np.where(hn > 1e-9, horiz / np.maximum(hn, 1e-9), np.array([0.0, 0.0, 1.0]))
+    v2 = horiz * np.sqrt(np.maximum(L ** 2 - want_y ** 2, 0.0))[:, None]
+    v2[:, 1] = want_y
+    lift = quat.between(v, v2)
+    world = quat.mul(lift, grot[bad, ankle])
+    out = rot.copy()
+    out[bad, ankle] = quat.mul(quat.inv(grot[bad, skel.parents[ankle]]), world)
+    return out
+
+
+def foot_skate(skel, local_rot, root_pos, contacts, fps, ankles=None):
     """Mean horizontal ankle speed (m/s) over contact frames: lower means less sliding."""
     pos, _ = fk(skel, local_rot, root_pos)
     speeds = []
-    for side, ci in (("Left", 0), ("Right", 1)):
-        j = skel.index[side + "Foot"]
+    ankles = ankles or [skel.index["LeftFoot"], skel.index["RightFoot"]]
+    for ci, j in enumerate(ankles):
         v = np.zeros(len(pos))
         v[1:] = np.linalg.norm(np.diff(pos[:, j, [0, 2]], axis=0), axis=-1) * fps
         m = contacts[:, ci] > 0.5

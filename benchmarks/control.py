@@ -1,0 +1,97 @@
+"""Does the melody control work? Pearson r between the requested melody line and the generated
+dance's melody line, for curves from validation dances, from music and from drawn shapes; and
+random mode over 10 minutes (no NaN, root height and motion energy inside the data's range).
+
+    python benchmarks/control.py [--weights PATH] [--takes 3]
+
+Prints tables; asserts nothing. Validation curves need ../shared/data (skipped without it).
+"""
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+from dance_synth_addon.core import audio, melody, synth, weights as W  # noqa: E402
+
+
+def r_of(model, style, curve, takes, seed=0, temperature=1.0):
+    ms = synth.generate(style, len(curve) / model.fps, seed=seed, takes=takes, melody=curve, model=model,
+                        temperature=temperature)
+    S = model.seed_frames
+    rs = [np.corrcoef(m.requested[S:], m.melody[S:])[0, 1] for m in ms]
+    return float(np.mean(rs)), float(np.min(rs))
+
+
+def shapes(n, fps):
+    t = np.arange(n) / fps
+    return {
+        "ramp up": np.linspace(0, 1, n),
+        "ramp down": np.linspace(1, 0, n),
+        "pulses (1 per 4 s)": melody.preset_curve("PULSES", n, fps, 60.0),
+        "steps (4 s)": (np.floor(t / 4.0) % 2).astype(float),
+        "random walk": melody.preset_curve("RANDOM_WALK", n, fps, seed=3),
+    }
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--weights", default=W.DEFAULT_PATH)
+    ap.add_argument("--takes", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--random-minutes", type=float, default=10.0)
+    a = ap.parse_args()
+    model = synth.Model(a.weights)
+    fps = model.fps
+    n = int(a.seconds * fps)
+    t_start = time.time()
+    rows = []
+    for name, c in shapes(n, fps).items():
+        for style in model.styles:
+            rows.append(("drawn", name, style) + r_of(model, style, c, a.takes))
+    y, sr = audio.load(os.path.join(ROOT, "examples", "example_song.wav"))
+    music = melody.music_melody_line(y, sr, fps)
+    for style in model.styles:
+        rows.append(("music", "example song", style) + r_of(model, style, music, a.takes))
+    try:
+        from training import data as D
+        _, seqs, _ = D.load_dataset(fps, log=lambda *_: None)
+        for d in [d for d in seqs if d["valid"] and not d["mirrored"]]:
+            line = d["melody"][:n].astype(np.float64)
+            if len(line) > 3 * model.seed_frames:
+                rows.append(("validation dance", d["name"], d["style"]) + r_of(model, d["style"], line, a.takes))
+    except Exception as e:  # noqa: BLE001 - the data folder is optional here
+        print(f"(validation curves skipped: {e})")
+    print(f"melody consistency: Pearson r(requested, generated melody line), {a.seconds:g} s, {a.takes} takes each, "
+          f"after the {model.seed_frames} seed frames\n")
+    print("| curve kind | curve | style | mean r | min r |")
+    print("|---|---|---|---|---|")
+    for kind, name, style, mr, mn in rows:
+        print(f"| {kind} | {name} | {style} | {mr:.2f} | {mn:.2f} |")
+    for kind in ("drawn", "music", "validation dance"):
+        v = [r[3] for r in rows if r[0] == kind]
+        if v:
+            print(f"| **{kind}: mean over rows** | | | **{np.mean(v):.2f}** | {np.min(v):.2f} |")
+    # random mode: no collapse over long runs
+    stats = model.meta.get("data_summary", {})
+    print(f"\nrandom mode, {a.random_minutes:g} minutes per style (one take):\n")
+    print("| style | NaN | root height min..max (m) | melody line mean (data mean) | melody in last minute / first minute |")
+    print("|---|---|---|---|---|")
+    secs = a.random_minutes * 60
+    for style in model.styles:
+        m = synth.generate(style, secs, seed=5, model=model)[0]
+        nan = not (np.all(np.isfinite(m.local_rot)) and np.all(np.isfinite(m.root_pos)))
+        h = m.root_pos[:, 1]
+        k = int(60 * fps)
+        ratio = m.melody[-k:].mean() / max(m.melody[:k].mean(), 1e-9)
+        print(f"| {style} | {nan} | {h.min():.2f}..{h.max():.2f} | {m.melody.mean():.2f} "
+              f"({model.melody_stats[style]['mean']:.2f}) | {ratio:.2f} |")
+    del stats
+    print(f"\nwall time {time.time() - t_start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

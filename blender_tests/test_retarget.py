@@ -1,0 +1,169 @@
+"""Retargeting onto rigs built in Blender: Mixamo-named (T- and A-pose, quaternion and Euler),
+Blender's human metarig, and a rig imported from ../shared/data with Blender's BVH importer."""
+import json
+
+import bpy
+import numpy as np
+import pytest
+
+import rigs
+
+RIGS = ["mixamo_T", "mixamo_A_euler", "metarig", "bvh_salsa"]
+
+
+@pytest.fixture(scope="module")
+def dance():
+    """One generated take shared by the rig tests (module scope: rigify is enabled once)."""
+    import dance_synth_addon
+    from dance_synth_addon import dance_scene
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    dance_synth_addon.register()
+    ctx = bpy.context
+    arm, acts = dance_scene.generate(ctx, dance_scene.GenerateParams(style="salsa", seconds=5.0, seed=2,
+                                                                   use_melody=False, foot_lock=False))
+    yield arm, acts[0]
+    dance_synth_addon.unregister()
+
+
+def build(kind):
+    ctx = bpy.context
+    if kind == "mixamo_T":
+        return rigs.build_mixamo(ctx, "MixT", 0.0)
+    if kind == "mixamo_A_euler":
+        return rigs.build_mixamo(ctx, "MixA", 45.0, rotation_mode="XYZ")
+    if kind == "metarig":
+        return rigs.build_metarig(ctx)
+    rig = rigs.import_bvh_rig(ctx)
+    if rig is None:
+        pytest.skip("../shared/data is not on this machine (the BVH rig comes from it)")
+    return rig
+
+
+def measure(arm, rig, act):
+    """Mean distance of target hands/feet from the source's scaled trajectory (fraction of leg),
+    lowest target foot point above the floor, mean ankle speed during contacts."""
+    from dance_synth_addon import bake
+    info = json.loads(act["dance_synth_retarget"])
+    mp, s = info["map"], info["scale"]
+    ctx = bpy.context
+    H = bake.rest_floor_offset(bake.skeleton_of(arm))
+    src_rest = bake.to_blender(np.array([0.0, H, 0.0]))
+    tgt_rest = np.array(rig.matrix_world @ rig.data.bones[mp["Hips"]].head_local)
+    bl = rig.data.bones
+    leg = (np.linalg.norm(np.array(bl[mp["LeftLeg"]].head_local) - np.array(bl[mp["LeftUpLeg"]].head_local))
+           + np.linalg.norm(np.array(bl[mp["LeftFoot"]].head_local) - np.array(bl[mp["LeftLeg"]].head_local)))
+    leg *= rig.matrix_world.to_scale()[0]
+    floor = tgt_rest[2] - s * H
+    contacts = np.asarray(act["dance_contacts"]).reshape(-1, 2)
+    start = info["start_frame"]
+    traj = {j: ([], []) for j in ("LeftHand", "RightHand", "LeftFoot", "RightFoot")}
+    low, ankles = [], []
+    for f in range(len(contacts)):
+        ctx.scene.frame_set(start + f)
+        for j in ("LeftHand", "RightHand", "LeftFoot", "RightFoot"):
+            sp = np.array(arm.matrix_world @ arm.pose.bones[j].head)
+            tp = np.array(rig.matrix_world @ rig.pose.bones[mp[j]].head)
+            traj[j][0].append(tgt_rest + s * (sp - src_rest))
+            traj[j][1].append(tp)
+        feet = [np.array(rig.matrix_world @ rig.pose.bones[mp[n]].head) for n in ("LeftFoot", "RightFoot")]
+        ankles.append(feet)
+        toes = [np.array(rig.matrix_world @ rig.pose.bones[mp[n]].tail) for n in ("LeftToe", "RightToe") if n in mp]
+        low.append(min(p[2] for p in feet + toes))
+    ankles = np.array(ankles)                       # (T, 2, 3)
+    fps = ctx.scene.render.fps / ctx.scene.render.fps_base
+    v = np.linalg.norm(np.diff(ankles[:, :, :2], axis=0), axis=-1) * fps
+    c = contacts[1:] > 0.5
+    def err(joints, centred):
+        e = []
+        for j in joints:
+            want, got = np.array(traj[j][0]), np.array(traj[j][1])
+            if centred:  # the path's shape: remove the constant offset the rig's proportions cause
+                want, got = want - want.mean(0), got - got.mean(0)
+            e.append(np.linalg.norm(got - want, axis=-1).mean())
+        return float(np.mean(e)) / leg
+    hands, feet = ("LeftHand", "RightHand"), ("LeftFoot", "RightFoot")
+    return {"hands": err(hands, True), "feet": err(feet, True), "hands_abs": err(hands, False), "feet_abs": err(feet, False),
+            "lowest": float(np.min(low) - floor), "contact_speed": float(v[c].mean()) if c.any() else 0.0}
+
+
+@pytest.mark.parametrize("kind", RIGS)
+def test_retarget_follows_the_dance(dance, kind):
+    from dance_synth_addon import retarget
+    from dance_synth_addon.core import bonemap
+    arm, take = dance
+    rig = build(kind)
+    preset, mapping = bonemap.detect([b.name for b in rig.data.bones])
+    before_actions = set(bpy.data.actions)
+    raw = retarget.retarget(bpy.context, arm, rig, mapping, clean_feet=False, action=take)
+    m_raw = measure(arm, rig, raw)
+    clean = retarget.retarget(bpy.context, arm, rig, mapping, clean_feet=True, action=take)
+    m_clean = measure(arm, rig, clean)
+    print(f"\n{kind} ({preset}): trajectory error / leg length: feet {m_raw['feet']:.3f}, hands {m_raw['hands']:.3f} "
+          f"(absolute, with the proportion offset: feet {m_raw['feet_abs']:.3f}, hands {m_raw['hands_abs']:.3f}); "
+          f"lowest foot point above floor {m_raw['lowest'] * 100:+.1f} cm -> {m_clean['lowest'] * 100:+.1f} cm "
+          f"with clean-up; ankle speed in contact {m_raw['contact_speed']:.3f} -> {m_clean['contact_speed']:.3f} m/s")
+    assert set(bpy.data.actions) - before_actions == {raw, clean}   # new actions, nothing replaced
+    assert m_raw["feet"] < 0.05 and m_raw["hands"] < 0.05
+    assert m_clean["lowest"] > -0.01                       # no sinking through the floor
+    assert m_clean["contact_speed"] < m_raw["contact_speed"]
+
+
+def test_rest_pose_aware_t_and_a_pose_agree(dance):
+    """The same dance on a T-pose and an A-pose rig puts every mapped bone head in the same place."""
+    from dance_synth_addon import retarget
+    arm, take = dance
+    t = rigs.build_mixamo(bpy.context, "MixT2", 0.0)
+    a = rigs.build_mixamo(bpy.context, "MixA2", 45.0, rotation_mode="YXZ")
+    retarget.retarget(bpy.context, arm, t, clean_feet=False, action=take)
+    retarget.retarget(bpy.context, arm, a, clean_feet=False, action=take)
+    worst = 0.0
+    for f in (3, 40, 100):
+        bpy.context.scene.frame_set(f)
+        for pb in t.pose.bones:
+            worst = max(worst, float(np.linalg.norm(np.array(pb.head) - np.array(a.pose.bones[pb.name].head))))
+    print(f"T-pose vs A-pose target: max head distance {worst * 1000:.3f} mm")
+    assert worst < 1e-3
+
+
+def test_root_motion_on_object_and_unmapped_bones_left_alone(dance):
+    from dance_synth_addon import retarget
+    arm, take = dance
+    rig = rigs.build_mixamo(bpy.context, "MixObj", 0.0)
+    act = retarget.retarget(bpy.context, arm, rig, root_motion="OBJECT", clean_feet=False, action=take)
+    cb = act.layers[0].strips[0].channelbags[0]
+    paths = {fc.data_path for fc in cb.fcurves}
+    assert "location" in paths
+    assert not any("HeadTop_End" in p or "Spine1" in p or "HandMiddle1" in p for p in paths)
+    bpy.context.scene.frame_set(120)
+    assert np.linalg.norm(np.array(rig.location)[:2]) > 1e-3      # the object travels
+
+
+def test_missing_bone_is_named(dance):
+    from dance_synth_addon import retarget
+    from dance_synth_addon.core.errors import InputError
+    arm, take = dance
+    rig = rigs.build_mixamo(bpy.context, "MixBad", 0.0)
+    mapping = {"Hips": "mixamorig:Hips", "LeftArm": "mixamorig:LeftArm"}
+    with pytest.raises(InputError, match="lacks required dance joints: LeftForeArm"):
+        retarget.retarget(bpy.context, arm, rig, mapping, action=take)
+    full = dict(__import__("dance_synth_addon.core.bonemap", fromlist=["x"]).detect([b.name for b in rig.data.bones])[1])
+    full["LeftHand"] = "mixamorig:NoSuchHand"
+    with pytest.raises(InputError, match="no bone LeftHand -> mixamorig:NoSuchHand"):
+        retarget.retarget(bpy.context, arm, rig, full, action=take)
+
+
+def test_bone_map_ui_detect_save_load(dance, tmp_path):
+    arm, take = dance
+    s = bpy.context.scene.dance_synth
+    s.armature = arm
+    s.target_rig = rigs.build_mixamo(bpy.context, "MixUI", 0.0, prefix="")   # no prefix: fuzzy or lafan
+    assert bpy.ops.dance_synth.bone_map_detect() == {"FINISHED"}
+    got = {it.source: it.target for it in s.bone_map}
+    assert got["LeftUpLeg"] == "LeftUpLeg" and got["Chest"] in ("Spine2", "Spine1")
+    s.bone_map[0].target = "Hips"
+    p = str(tmp_path / "mine.json")
+    assert bpy.ops.dance_synth.bone_map_save(filepath=p) == {"FINISHED"}
+    s.bone_map.clear()
+    assert bpy.ops.dance_synth.bone_map_load(filepath=p) == {"FINISHED"}
+    assert {it.source: it.target for it in s.bone_map if it.target} == {k: v for k, v in got.items() if v}
+    assert bpy.ops.dance_synth.retarget() == {"FINISHED"}

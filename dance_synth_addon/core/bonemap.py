@@ -1,0 +1,120 @@
+"""Bone maps (dance joint -> rig bone): presets as JSON data files, auto-detection from a rig's
+bone names, fuzzy matching as the fallback, and user maps saved/loaded as JSON."""
+import json
+import os
+import re
+
+from .errors import InputError
+from .skeleton import JOINT_NAMES
+
+PRESET_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bonemaps")
+REQUIRED = ("Hips", "LeftArm", "LeftForeArm", "LeftHand", "RightArm", "RightForeArm", "RightHand",
+            "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot")
+# words that name each joint (side removed) in common rigs, most specific first
+_SYNONYMS = {
+    "Hips": ("hips", "hip", "pelvis", "root"), "Spine": ("spine", "abdomen", "lowerback", "waist", "spine01"),
+    "Chest": ("chest", "spine2", "spine02", "upperchest", "spine1"), "Neck": ("neck", "neck1", "necktwist01"),
+    "Head": ("head",), "Shoulder": ("shoulder", "clavicle", "collar"),
+    "Arm": ("upperarm", "arm", "shldr"), "ForeArm": ("forearm", "lowerarm", "elbow"),
+    "Hand": ("hand", "wrist"), "UpLeg": ("upleg", "thigh", "upperleg"), "Leg": ("leg", "shin", "calf", "knee", "lowerleg"),
+    "Foot": ("foot", "ankle"), "Toe": ("toebase", "toe", "ball"),
+}
+
+
+def load_presets(folder=PRESET_DIR):
+    out = {}
+    for f in sorted(os.listdir(folder)):
+        if f.endswith(".json"):
+            p = load_map_file(os.path.join(folder, f))
+            out[p["name"]] = p
+    return out
+
+
+def load_map_file(path):
+    """A bone map JSON: {"name": str, "map": {dance joint: rig bone}} -> dict (validated)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            d = json.load(f)
+    except (OSError, ValueError) as e:
+        raise InputError(f"{path}: not a readable bone map ({e})") from None
+    if not isinstance(d, dict) or not isinstance(d.get("map"), dict):
+        raise InputError(f"{path}: a bone map needs a 'map' object of dance joint -> rig bone")
+    bad = [k for k in d["map"] if k not in JOINT_NAMES]
+    if bad:
+        raise InputError(f"{path}: unknown dance joints {bad[:5]}; valid: {', '.join(JOINT_NAMES)}")
+    if not all(isinstance(v, str) for v in d["map"].values()):
+        raise InputError(f"{path}: rig bone names must be strings")
+    d.setdefault("name", os.path.splitext(os.path.basename(path))[0])
+    return d
+
+
+def save_map_file(path, name, mapping):
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump({"name": name, "map": {k: v for k, v in mapping.items() if v}}, f, indent=1)
+
+
+def _split_side(name):
+    """'mixamorig:LeftUpLeg' / 'thigh.L' / 'l_thigh' / 'DEF-thigh.L' -> ('Left', 'upleg'-ish stem)."""
+    n = re.sub(r"^(mixamorig\d*:|def-|org-|mch-|cc_base_|bip\d*\s*)", "", name, flags=re.I)
+    side = None
+    m = re.search(r"([._\- ]?)(l|r|left|right)$", n, flags=re.I)
+    if m and (m.group(1) or len(m.group(2)) > 1):
+        side = "Left" if m.group(2).lower().startswith("l") else "Right"
+        n = n[: m.start()]
+    else:
+        m = re.match(r"^(left|right|l(?=[A-Z_.\-])|r(?=[A-Z_.\-]))[_.\- ]?", n, flags=re.I)
+        if m:
+            side = "Left" if m.group(1).lower().startswith("l") else "Right"
+            n = n[m.end():]
+    stem = re.sub(r"[^a-z0-9]", "", n.lower())
+    return side, stem
+
+
+def fuzzy_map(bone_names):
+    """Best-effort map from a rig's bone names: side markers (.L, _l, Left, left_) and prefixes
+    (mixamorig:, DEF-, ...) understood; synonyms tried in order, exact stems first, then stems
+    with a trailing number (spine01 -> spine)."""
+    parsed = [(b,) + _split_side(b) for b in bone_names]
+    out, used = {}, set()
+    for exact in (True, False):
+        for joint in JOINT_NAMES:
+            if joint in out:
+                continue
+            side = "Left" if joint.startswith("Left") else ("Right" if joint.startswith("Right") else None)
+            key = joint[len(side):] if side else joint
+            for syn in _SYNONYMS[key]:
+                hit = next((b for b, s, stem in parsed if s == side and b not in used
+                            and (stem == syn if exact else re.sub(r"\d+$", "", stem) == syn)), None)
+                if hit:
+                    out[joint] = hit
+                    used.add(hit)
+                    break
+    return out
+
+
+def detect(bone_names, presets=None):
+    """-> (preset name or 'fuzzy', mapping): the preset whose rig names are most present."""
+    presets = presets or load_presets()
+    names = set(bone_names)
+    best, score = None, 0.0
+    for pname, p in presets.items():
+        req = [p["map"][j] for j in REQUIRED if j in p["map"]]
+        if len(req) < len(REQUIRED):
+            continue
+        s = sum(v in names for v in p["map"].values()) / len(p["map"])
+        if all(v in names for v in req) and s > score:
+            best, score = pname, s
+    if best is not None:
+        return best, {k: v for k, v in presets[best]["map"].items() if v in names}
+    return "fuzzy", fuzzy_map(bone_names)
+
+
+def check(mapping, bone_names):
+    """Raise InputError naming the missing required bones (or mapped bones absent from the rig)."""
+    names = set(bone_names)
+    missing = [j for j in REQUIRED if not mapping.get(j)]
+    if missing:
+        raise InputError(f"the bone map lacks required dance joints: {', '.join(missing)}")
+    absent = [f"{j} -> {b}" for j, b in mapping.items() if b and b not in names]
+    if absent:
+        raise InputError(f"the rig has no bone {absent[0]}" + (f" (and {len(absent) - 1} more)" if len(absent) > 1 else ""))
