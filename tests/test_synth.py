@@ -44,6 +44,7 @@ def test_melody_switches_control_on(tiny_model):
     (dict(takes=17), InputError, "1 to 16"),
     (dict(takes=0), InputError, "1 to 16"),
     (dict(temperature=-1), InputError, "temperature"),
+    (dict(noise_correlation=1.0), InputError, "noise_correlation"),
     (dict(melody=[]), MelodyError, "empty"),
     (dict(melody=[0.0, np.nan, 1.0]), MelodyError, "NaN"),
 ])
@@ -52,6 +53,14 @@ def test_bad_input(tiny_model, kw, err, msg):
     args.update(kw)
     with pytest.raises(err, match=msg):
         synth.generate(**args)
+
+
+def test_correlated_sampling_noise_lowers_jitter(tiny_model):
+    """AR(1) sampling noise: same marginal spread per frame, far less frame-to-frame change."""
+    white = synth.generate("waltz", 6.0, seed=3, model=tiny_model, noise_correlation=0.0, foot_lock=False)[0]
+    smooth = synth.generate("waltz", 6.0, seed=3, model=tiny_model, noise_correlation=0.95, foot_lock=False)[0]
+    jitter = lambda m: np.abs(np.diff(m.local_rot, 2, axis=0)).mean()  # noqa: E731
+    assert jitter(smooth) < 0.7 * jitter(white)
 
 
 def test_cancel_and_progress(tiny_model):

@@ -132,10 +132,14 @@ def requested_line(model, style, melody, n_frames):
     return melody_mod.fit_to_style(v, model.melody_stats[style])
 
 
+NOISE_CORRELATION = 0.95  # frame-to-frame correlation of the sampling noise (see generate_steps)
+
+
 def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
-             foot_lock=True, model=None, progress=None, cancel=None):
+             foot_lock=True, model=None, progress=None, cancel=None, noise_correlation=NOISE_CORRELATION):
     """Make `takes` dances of `seconds` in `style` (see generate_steps); returns [Motion]."""
-    it = generate_steps(style, seconds, seed, takes, temperature, melody, seed_motion, foot_lock, model)
+    it = generate_steps(style, seconds, seed, takes, temperature, melody, seed_motion, foot_lock, model,
+                        noise_correlation)
     while True:
         try:
             frac = next(it)
@@ -151,13 +155,17 @@ def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed
 
 
 def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
-                   foot_lock=True, model=None):
+                   foot_lock=True, model=None, noise_correlation=NOISE_CORRELATION):
     """Generator form of generate(): yields progress fractions, returns [Motion] (StopIteration.value).
 
     melody: None (random dance) or a relative curve sampled at the model fps (music, MIDI or
     drawn melody line); its own range maps onto the style's melody range.
     seed_motion: None (seed clips from the training data, chosen by `seed`) or (seed_frames, D)
     feature frames (see seed_from_motion). Same inputs + same seed -> same motion, bit for bit.
+    Each frame is sampled from the predicted N(mu, (temperature * sigma)^2); the standard normal
+    draws form an AR(1) process with `noise_correlation` between frames (marginally N(0, 1), as in
+    the paper, but without the white frame-to-frame jitter that independent draws put into the
+    joint speeds, and so into the melody line). 0 gives independent draws.
     """
     model = model or load_model()
     seconds = _check_params(model, style, seconds, takes, temperature)
@@ -197,6 +205,10 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
     state = net.init_state(K)
     Dc = model.D - 2
     cts = None
+    if not 0.0 <= noise_correlation < 1.0:
+        raise InputError(f"noise_correlation must be in [0, 1), got {noise_correlation}")
+    a, b = np.float32(noise_correlation), np.float32(np.sqrt(1.0 - noise_correlation ** 2))
+    eps = np.stack([r.standard_normal(Dc).astype(np.float32) for r in rngs])
     for t in range(1, T):
         if (t - 1) % COND_CHUNK == 0:
             chunk = cond_all[t:t + COND_CHUNK][None]
@@ -205,7 +217,7 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
         cond_t = [np.broadcast_to(c[t - base], (K, c.shape[1])) for c in cts]
         mu, ls, lg = net.step(state, X[:, t - 1], cond_t)
         if t >= S:
-            eps = np.stack([r.standard_normal(Dc).astype(np.float32) for r in rngs])
+            eps = a * eps + b * np.stack([r.standard_normal(Dc).astype(np.float32) for r in rngs])
             X[:, t, :Dc] = mu + temperature * np.exp(ls) * eps
             X[:, t, Dc:] = (lg > 0).astype(np.float32)
         if t % 64 == 0:
