@@ -7,7 +7,7 @@ from bpy.props import FloatProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from . import dance_scene, melody_curve
-from .core.errors import Cancelled, DanceSynthError
+from .core.errors import Cancelled, DanceSynthError, InputError
 
 
 def _settings(context):
@@ -20,100 +20,89 @@ def _params(s, use_melody=None):
                                       use_melody=(s.source != "NONE") if use_melody is None else use_melody)
 
 
-class DANCE_SYNTH_OT_load_audio(bpy.types.Operator, ImportHelper):
+class Guarded:
+    """Operator mixin: execute() calls run(); a DanceSynthError becomes one error report and
+    CANCELLED (run() does its fallible work before changing the scene). run() may return an info line."""
+
+    def execute(self, context):
+        try:
+            msg = self.run(context)
+        except DanceSynthError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        if msg:
+            self.report({"INFO"}, msg)
+        return {"FINISHED"}
+
+
+class DANCE_SYNTH_OT_load_audio(Guarded, bpy.types.Operator, ImportHelper):
     """Load a song: adds it to the sequencer, sets the frame range, writes its melody line"""
     bl_idname = "dance_synth.load_audio"
     bl_label = "Load Audio"
     bl_options = {"REGISTER", "UNDO"}
     filter_glob: StringProperty(default="*.wav;*.mp3;*.ogg;*.flac", options={"HIDDEN"})
 
-    def execute(self, context):
-        try:
-            secs = dance_scene.load_audio(context, self.filepath)
-        except DanceSynthError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+    def run(self, context):
+        secs = dance_scene.load_audio(context, self.filepath)
         s = _settings(context)
         s.audio_path, s.source = self.filepath, "AUDIO"
-        self.report({"INFO"}, f"Loaded {secs:.1f} s of audio; the melody line is on the scene's 'dance_melody' curve")
-        return {"FINISHED"}
+        return f"Loaded {secs:.1f} s of audio; the melody line is on the scene's 'dance_melody' curve"
 
 
-class DANCE_SYNTH_OT_load_midi(bpy.types.Operator, ImportHelper):
+class DANCE_SYNTH_OT_load_midi(Guarded, bpy.types.Operator, ImportHelper):
     """Load a MIDI file: its note onsets become the melody line"""
     bl_idname = "dance_synth.load_midi"
     bl_label = "Load MIDI"
     bl_options = {"REGISTER", "UNDO"}
     filter_glob: StringProperty(default="*.mid;*.midi", options={"HIDDEN"})
 
-    def execute(self, context):
-        try:
-            secs = dance_scene.load_midi(context, self.filepath)
-        except DanceSynthError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+    def run(self, context):
+        secs = dance_scene.load_midi(context, self.filepath)
         s = _settings(context)
         s.midi_path, s.source = self.filepath, "MIDI"
-        self.report({"INFO"}, f"Loaded {secs:.1f} s of MIDI")
-        return {"FINISHED"}
+        return f"Loaded {secs:.1f} s of MIDI"
 
 
-class DANCE_SYNTH_OT_melody_reset(bpy.types.Operator):
+class DANCE_SYNTH_OT_melody_reset(Guarded, bpy.types.Operator):
     """Rewrite the melody curve from the loaded audio or MIDI file (drops your edits)"""
     bl_idname = "dance_synth.melody_reset"
     bl_label = "Reset from Source"
     bl_options = {"REGISTER", "UNDO"}
 
-    def execute(self, context):
+    def run(self, context):
         s = _settings(context)
-        try:
-            if s.source == "MIDI" and s.midi_path:
-                dance_scene.load_midi(context, s.midi_path)
-            elif s.audio_path:
-                line_only = any(st.get("dance_synth_song") for st in
-                                (context.scene.sequence_editor.strips if context.scene.sequence_editor else []))
-                dance_scene.load_audio(context, s.audio_path, add_strip=not line_only)
-            else:
-                self.report({"ERROR"}, "no audio or MIDI file loaded")
-                return {"CANCELLED"}
-        except DanceSynthError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
-        return {"FINISHED"}
+        if s.source == "MIDI" and s.midi_path:
+            dance_scene.load_midi(context, s.midi_path)
+        elif s.audio_path:
+            has_strip = any(st.get("dance_synth_song") for st in
+                            (context.scene.sequence_editor.strips if context.scene.sequence_editor else []))
+            dance_scene.load_audio(context, s.audio_path, add_strip=not has_strip)
+        else:
+            raise InputError("no audio or MIDI file loaded")
 
 
-class DANCE_SYNTH_OT_melody_preset(bpy.types.Operator):
+class DANCE_SYNTH_OT_melody_preset(Guarded, bpy.types.Operator):
     """Replace the melody curve by a preset shape over the scene's frame range"""
     bl_idname = "dance_synth.melody_preset"
     bl_label = "Apply Preset"
     bl_options = {"REGISTER", "UNDO"}
 
-    def execute(self, context):
+    def run(self, context):
         s = _settings(context)
-        try:
-            dance_scene.apply_preset(context, s.preset, s.preset_tempo, s.seed)
-        except DanceSynthError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        dance_scene.apply_preset(context, s.preset, s.preset_tempo, s.seed)
         if s.source == "NONE":
             s.source = "DRAWN"
-        return {"FINISHED"}
 
 
-class DANCE_SYNTH_OT_melody_scale(bpy.types.Operator):
+class DANCE_SYNTH_OT_melody_scale(Guarded, bpy.types.Operator):
     """Scale and offset every key of the melody curve"""
     bl_idname = "dance_synth.melody_scale"
     bl_label = "Scale/Offset Curve"
     bl_options = {"REGISTER", "UNDO"}
 
-    def execute(self, context):
+    def run(self, context):
         s = _settings(context)
-        try:
-            dance_scene.scale_curve(context, s.melody_scale, s.melody_offset)
-        except DanceSynthError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
-        return {"FINISHED"}
+        dance_scene.scale_curve(context, s.melody_scale, s.melody_offset)
 
 
 class DANCE_SYNTH_OT_melody_draw(bpy.types.Operator):
@@ -242,26 +231,20 @@ class DANCE_SYNTH_OT_generate(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
 
-class DANCE_SYNTH_OT_continue(bpy.types.Operator):
+class DANCE_SYNTH_OT_continue(Guarded, bpy.types.Operator):
     """Extend the active take from its last 30 frames (a longer dance, or a new melody for the rest)"""
     bl_idname = "dance_synth.continue_take"
     bl_label = "Continue Take"
     bl_options = {"REGISTER", "UNDO"}
     seconds: FloatProperty(name="Extend by (s)", default=0.0, min=0.0)
 
-    def execute(self, context):
+    def run(self, context):
         s = _settings(context)
         if s.armature is None:
-            self.report({"ERROR"}, "generate a dance first")
-            return {"CANCELLED"}
-        try:
-            act = dance_scene.continue_take(context, s.armature, _params(s), self.seconds or s.continue_seconds)
-        except DanceSynthError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+            raise InputError("generate a dance first")
+        act = dance_scene.continue_take(context, s.armature, _params(s), self.seconds or s.continue_seconds)
         s.take = act.name
-        self.report({"INFO"}, f"New take {act.name}")
-        return {"FINISHED"}
+        return f"New take {act.name}"
 
 
 classes = (DANCE_SYNTH_OT_load_audio, DANCE_SYNTH_OT_load_midi, DANCE_SYNTH_OT_melody_reset,

@@ -11,9 +11,10 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from mathutils import Quaternion
 
 from . import bake
+from .ops import Guarded
 from .core import bonemap
 from .core import retarget as rt
-from .core.errors import DanceSynthError, InputError
+from .core.errors import InputError
 
 RESULT_KEY = "dance_synth_retarget"
 
@@ -189,41 +190,31 @@ class DANCE_SYNTH_OT_bone_map_save(bpy.types.Operator, ExportHelper):
         return {"FINISHED"}
 
 
-class DANCE_SYNTH_OT_bone_map_load(bpy.types.Operator, ImportHelper):
+class DANCE_SYNTH_OT_bone_map_load(Guarded, bpy.types.Operator, ImportHelper):
     """Load a bone map JSON file (a preset or one you saved)"""
     bl_idname = "dance_synth.bone_map_load"
     bl_label = "Load Bone Map"
     bl_options = {"REGISTER", "UNDO"}
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
 
-    def execute(self, context):
-        try:
-            d = bonemap.load_map_file(self.filepath)
-        except DanceSynthError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+    def run(self, context):
+        d = bonemap.load_map_file(self.filepath)
         fill_settings(context.scene.dance_synth, d["map"], d["name"])
-        return {"FINISHED"}
 
 
-class DANCE_SYNTH_OT_retarget(bpy.types.Operator):
+class DANCE_SYNTH_OT_retarget(Guarded, bpy.types.Operator):
     """Retarget the active dance take onto the target rig as a new action"""
     bl_idname = "dance_synth.retarget"
     bl_label = "Retarget"
     bl_options = {"REGISTER", "UNDO"}
 
-    def execute(self, context):
+    def run(self, context):
         s = context.scene.dance_synth
-        try:
-            if s.target_rig is None:
-                raise InputError("pick a target armature")
-            act = retarget(context, s.armature, s.target_rig, mapping_from_settings(s, s.target_rig),
-                           s.root_motion, s.foot_cleanup)
-        except DanceSynthError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
-        self.report({"INFO"}, f"Retargeted onto {s.target_rig.name}: {act.name}")
-        return {"FINISHED"}
+        if s.target_rig is None:
+            raise InputError("pick a target armature")
+        act = retarget(context, s.armature, s.target_rig, mapping_from_settings(s, s.target_rig),
+                       s.root_motion, s.foot_cleanup)
+        return f"Retargeted onto {s.target_rig.name}: {act.name}"
 
 
 class DANCE_SYNTH_PT_retarget(bpy.types.Panel):
