@@ -71,7 +71,7 @@ def torch_steps(tensors, meta, n, takes):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--weights", default=W.DEFAULT_PATH)
-    ap.add_argument("--long-minutes", type=float, default=20.0)
+    ap.add_argument("--long-minutes", type=float, default=20.0)  # the 20-minute song of issue 4
     ap.add_argument("--seconds", type=float, default=60.0)
     a = ap.parse_args()
     t0 = time.perf_counter()
@@ -82,8 +82,9 @@ def main():
     n = int(a.seconds * fps)
     rows = []
     for takes in (1, 4):
+        dt = numpy_run(model, a.seconds, takes)          # timed without tracemalloc (it slows numpy)
         tracemalloc.start()
-        dt = numpy_run(model, a.seconds, takes)
+        numpy_run(model, a.seconds, takes)
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
         steps = numpy_steps_only(model, n, takes)
@@ -102,10 +103,12 @@ def main():
               f"{tt / steps:.1f}x faster | {peak / 2**20:.0f} |")
     print(f"\ntorch eager re-runs the encoder over its {R}-frame receptive field each step; numpy streams (ring buffers).")
     secs = a.long_minutes * 60
-    tracemalloc.start()
+    curve = np.sin(np.arange(int(secs * fps)) / 40.0)
     t0 = time.perf_counter()
-    m = synth.generate(model.styles[0], secs, seed=1, model=model, melody=np.sin(np.arange(int(secs * fps)) / 40.0))[0]
+    m = synth.generate(model.styles[0], secs, seed=1, model=model, melody=curve)[0]
     dt = time.perf_counter() - t0
+    tracemalloc.start()
+    synth.generate(model.styles[0], secs, seed=1, model=model, melody=curve)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     ok = bool(np.all(np.isfinite(m.local_rot)) and np.all(np.isfinite(m.root_pos)))
