@@ -78,6 +78,17 @@ def alignments(skel, rig, mapping):
     return out
 
 
+def rig_floor(rig, mapping):
+    """Height of the rig's soles in its rest pose: the lowest foot/toe head or toe tail."""
+    ys = []
+    for side in ("Left", "Right"):
+        for n in ("Foot", "Toe"):
+            if side + n in mapping:
+                i = rig.index(mapping[side + n])
+                ys += [rig.heads[i][1]] + ([rig.tails[i][1]] if n == "Toe" else [])
+    return float(min(ys))
+
+
 def leg_length(rig, mapping, side="Left"):
     h, k, a = (rig.heads[rig.index(mapping[side + n])] for n in ("UpLeg", "Leg", "Foot"))
     return float(np.linalg.norm(k - h) + np.linalg.norm(a - k))
@@ -112,10 +123,14 @@ def retarget(skel, local_rot, root_pos, rig, mapping, contacts=None, clean_feet=
     hips = rig.index(mapping["Hips"])
     scale = leg_length(rig, mapping) / skel.leg_length()
     rest = skel.rest_positions()
-    src_floor_height = -min(rest[:, 1].min(), min(rest[skel.index[n], 1] + t[1] for n, t in skel.tips.items()))
-    src_rest_root = np.array([0.0, src_floor_height, 0.0])
-    hips_pos = rig.heads[hips] + scale * (root_pos - src_rest_root)
-    floor = float(rig.heads[hips][1] - scale * src_floor_height)
+    src_hips_height = -min(rest[:, 1].min(), min(rest[skel.index[n], 1] + t[1] for n, t in skel.tips.items()))
+    floor = rig_floor(rig, mapping)
+    # horizontal travel scales with leg length; height with the rig's own hips height over its floor,
+    # so feet that touch the floor in the dance touch the rig's floor
+    v_scale = (rig.heads[hips][1] - floor) / src_hips_height
+    hips_pos = np.empty_like(root_pos)
+    hips_pos[:, [0, 2]] = rig.heads[hips][[0, 2]] + scale * root_pos[:, [0, 2]]
+    hips_pos[:, 1] = floor + v_scale * root_pos[:, 1]
     if clean_feet and contacts is not None:
         W = _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor)
     qB = quat.from_matrix(rig.rest)
