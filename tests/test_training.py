@@ -152,13 +152,13 @@ def test_bad_bvh_names_file_and_line(tmp_path, data_dir):
 def test_smoke_training_loss_falls_export_and_load(tmp_path, data_dir):
     from training import export, train
     run = str(tmp_path / "run")
-    hist = train.main(["--preset", "tiny", "--run", run, "--data-dir", data_dir, "--epochs", "12"])
+    hist = train.main(["--preset", "tiny", "--run-dir", run, "--data-dir", data_dir, "--epochs", "12"])
     first, last = hist[0]["train_nll"], hist[-1]["train_nll"]
     print(f"tiny training: train NLL {first:.3f} -> {last:.3f}, val {hist[-1]['val_nll']:.3f}")
     assert last < first - 0.05 and np.isfinite(hist[-1]["val_nll"])
     assert os.path.exists(os.path.join(run, "loss.csv")) and os.path.exists(os.path.join(run, "loss.png"))
     # resume continues from the checkpoint
-    hist2 = train.main(["--preset", "tiny", "--run", run, "--data-dir", data_dir, "--epochs", "13"])
+    hist2 = train.main(["--preset", "tiny", "--run-dir", run, "--data-dir", data_dir, "--epochs", "13"])
     assert len(hist2) == 13 and hist2[:12] == hist
     out = str(tmp_path / "w.npz")
     export.export(os.path.join(run, "last.pt"), out, data_dir, log=lambda *_: None)
@@ -176,7 +176,7 @@ def test_ddp_torchrun_two_processes(tmp_path, data_dir):
     run = str(tmp_path / "ddp")
     env = dict(os.environ, PYTHONPATH=ROOT, OMP_NUM_THREADS="1")
     r = subprocess.run([torchrun, "--standalone", "--nproc_per_node=2", os.path.join(ROOT, "training", "train.py"),
-                        "--preset", "tiny", "--run", run, "--data-dir", data_dir, "--epochs", "2"],
+                        "--preset", "tiny", "--run-dir", run, "--data-dir", data_dir, "--epochs", "2"],
                        env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     ck = torch.load(os.path.join(run, "last.pt"), weights_only=False)

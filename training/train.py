@@ -1,7 +1,7 @@
 """Train TC-LSTM on the prepared mocap (training/data.py), resumable, CPU or DDP (gloo).
 
-    python training/train.py --preset cpu --run runs/cpu            # resumes if runs/cpu/last.pt exists
-    torchrun --nproc_per_node=2 training/train.py --preset tiny --run runs/ddp
+    python training/train.py --preset cpu --run-dir runs/cpu            # resumes if runs/cpu/last.pt exists
+    torchrun --nproc_per_node=2 training/train.py --preset tiny --run-dir runs/ddp
 
 Writes <run>/last.pt (config, model, optimizer, normalisation, history), <run>/loss.csv and
 <run>/loss.png, and logs progress to <run>/train.log.
@@ -135,7 +135,7 @@ def plot(history, path):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="cpu", choices=sorted(config_mod.PRESETS))
-    ap.add_argument("--run", default="runs/cpu")
+    ap.add_argument("--run-dir", default="runs/cpu", help="checkpoint, logs and loss curves go here")
     ap.add_argument("--epochs", type=int)
     ap.add_argument("--max-minutes", type=float)
     ap.add_argument("--data-dir", default=data_mod.DATA_DIR)
@@ -152,9 +152,9 @@ def main(argv=None):
         torch.set_num_threads(args.threads)
     elif ddp:
         torch.set_num_threads(max(1, (os.cpu_count() or 2) // world))
-    os.makedirs(args.run, exist_ok=True)
-    ckpt_path = os.path.join(args.run, "last.pt")
-    log_f = open(os.path.join(args.run, "train.log"), "a") if rank == 0 else None
+    os.makedirs(args.run_dir, exist_ok=True)
+    ckpt_path = os.path.join(args.run_dir, "last.pt")
+    log_f = open(os.path.join(args.run_dir, "train.log"), "a") if rank == 0 else None
 
     def log(msg):
         if rank == 0:
@@ -195,7 +195,8 @@ def main(argv=None):
         model.load_state_dict(resume["model"])
         opt.load_state_dict(resume["optimizer"])
         history, start_epoch = resume["history"], resume["epoch"]
-    net = torch.nn.parallel.DistributedDataParallel(model) if ddp else model
+    # the last block's residual 1x1 conv feeds nothing (only skips are summed): tell DDP
+    net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if ddp else model
     n_params = sum(p.numel() for p in model.parameters())
     log(f"preset {cfg.preset}: {n_params / 1e6:.2f} M parameters, {len(train)} training sequences "
         f"({sum(len(d['x']) for d in train)} frames incl. mirrors), {sum(d['valid'] for d in seqs)} validation")
@@ -215,11 +216,11 @@ def main(argv=None):
                  "wall_seconds": elapsed_before + time.time() - t_start}
         torch.save(state, ckpt_path + ".tmp")
         os.replace(ckpt_path + ".tmp", ckpt_path)
-        with open(os.path.join(args.run, "loss.csv"), "w", newline="") as f:
+        with open(os.path.join(args.run_dir, "loss.csv"), "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(history[0].keys()))
             w.writeheader()
             w.writerows(history)
-        plot(history, os.path.join(args.run, "loss.png"))
+        plot(history, os.path.join(args.run_dir, "loss.png"))
 
     stopped_early = False
     for epoch in range(start_epoch, cfg.epochs):

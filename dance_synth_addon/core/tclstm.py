@@ -167,7 +167,8 @@ class TCLSTM:
             z = self._conv_step(blk["dil"], rings[2 + b], h) + cond_t[b]
             g = np.tanh(z[:, :ch]) * _sigmoid(z[:, ch:])
             gates.append(g)
-            h = h + g @ self.res_w[b] + self.res_b[b]
+            if b + 1 < len(self.blocks):  # the last residual output feeds nothing
+                h = h + g @ self.res_w[b] + self.res_b[b]
         y = np.maximum(np.concatenate(gates, axis=-1) @ self.skip_w + self.skip_b, 0)
         for layer in range(len(self.lstm)):
             y = self._lstm_step(y, state["lstm"], layer)
