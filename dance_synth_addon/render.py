@@ -43,12 +43,12 @@ def setup_stage(context, arm_obj, resolution=(1280, 720), engine="BLENDER_WORKBE
     scene.collection.objects.link(target)
     _key_follow_path(context, arm_obj, target)
     cam_data = bpy.data.cameras.new("DanceCam")
-    cam_data.lens = 40
+    cam_data.lens = 35
     cam = bpy.data.objects.new("DanceCam", cam_data)
     scene.collection.objects.link(cam)
     cam.parent = target
-    cam.location = (0.0, -4.2, 0.35)
-    cam.rotation_euler = (np.radians(85), 0.0, 0.0)
+    cam.location = (0.0, -5.0, 0.15)
+    cam.rotation_euler = (np.radians(88), 0.0, 0.0)
     scene.camera = cam
     if scene.world is None:
         scene.world = bpy.data.worlds.new("DanceWorld")
@@ -71,7 +71,7 @@ def _key_follow_path(context, arm_obj, target):
     action, slot, cbag = bake.new_action(target, "DanceCamFollow")
     for k in range(2):
         bake.write_fcurve(cbag, "location", k, frames.astype(np.float32), sm[:, k], "Follow")
-    bake.write_fcurve(cbag, "location", 2, frames.astype(np.float32), np.full(len(frames), 1.0), "Follow")
+    bake.write_fcurve(cbag, "location", 2, frames.astype(np.float32), np.full(len(frames), 0.9), "Follow")
     target.animation_data_create()
     target.animation_data.action = action
     target.animation_data.action_slot = slot
