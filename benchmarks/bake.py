@@ -30,7 +30,8 @@ def main():
     # a 60 s song: the example song looped to 60 s, written as a WAV
     y, sr = audio.load(os.path.join(ROOT, "examples", "example_song.wav"))
     y = np.tile(y, int(np.ceil(60 * sr / len(y))))[: int(60 * sr)]
-    path = os.path.join(bpy.app.tempdir or "/tmp", "bench_song.wav")
+    import tempfile
+    path = os.path.join(tempfile.mkdtemp(), "bench_song.wav")
     audio.write_wav(path, y, sr)
     bpy.ops.wm.read_factory_settings(use_empty=True)
     ctx.scene.render.fps = 30
