@@ -162,3 +162,19 @@ def test_cli_handler_generates_and_saves(addon, tmp_path):
     imported = bpy.context.active_object
     assert imported.type == "ARMATURE" and len(imported.data.bones) == 21
     assert cli.handler(["generate", "--style", "nope", "--seconds", "3"]) == 2
+
+
+def test_cli_melody_csv_and_continue_extends_the_range(addon, tmp_path):
+    from dance_synth_addon import cli, melody_curve
+    p = tmp_path / "m.csv"
+    p.write_text("time_seconds,value\n0,0\n1.5,1\n3,0\n")
+    assert cli.handler(["generate", "--melody", str(p), "--style", "waltz", "--seed", "1"]) == 0
+    sc = bpy.context.scene
+    keys = melody_curve.read_keys(melody_curve.find_fcurve(sc))
+    assert keys[:, 1].max() > 0.9 and sc.frame_end - sc.frame_start + 1 >= 70
+    s = sc.dance_synth
+    s.armature = bpy.data.objects["DanceRig"]
+    s.source, s.style, s.continue_seconds = "NONE", "waltz", 2.0
+    end = sc.frame_end
+    assert bpy.ops.dance_synth.continue_take() == {"FINISHED"}
+    assert sc.frame_end > end

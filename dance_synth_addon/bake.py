@@ -176,8 +176,7 @@ def bake_motion(context, arm_obj, motion, start_frame=None, assign=True):
     basis = quat.continuity(basis, axis=0)
     rest_head = np.array(arm_obj.data.bones[names[0]].head_local)
     B0 = np.array(arm_obj.data.bones[names[0]].matrix_local)[:3, :3]
-    root_b = to_blender(root + np.array([0.0, 0.0, 0.0]))
-    loc = (root_b - rest_head) @ B0                             # B0^T (p - head) per frame
+    loc = (to_blender(root) - rest_head) @ B0                   # B0^T (p - head) per frame
     action, slot, cbag = new_action(arm_obj, motion.name)
     for j, name in enumerate(names):
         dp = f'pose.bones["{name}"].rotation_quaternion'

@@ -10,7 +10,7 @@ import sys
 import bpy
 
 from .core import bvh, synth
-from .core.cli import add_generate_args, out_paths
+from .core.cli import add_generate_args, melody_from_args, out_paths
 from .core.errors import DanceSynthError
 
 ENGINES = {"workbench": "BLENDER_WORKBENCH", "eevee": "BLENDER_EEVEE", "cycles": "CYCLES"}
@@ -54,14 +54,12 @@ def run(argv, log=print):
             dance_scene.load_audio(context, os.path.abspath(args.audio))
         elif args.midi:
             dance_scene.load_midi(context, os.path.abspath(args.midi))
-        elif args.melody:
-            from .core import melody as M
+        elif args.melody:  # the same CSV reading as the core command line
             from . import melody_curve
             model = synth.load_model()
-            t, v = M.read_melody_csv(args.melody)
-            n = max(2, int(t.max() * model.fps) + 1)
-            melody_curve.write_line(scene, M.resample_curve(t, v, model.fps, n), line_fps=model.fps)
-            scene.frame_end = scene.frame_start + int(round(n / model.fps * dance_scene.scene_fps(scene))) - 1
+            line, length = melody_from_args(args, model.fps)
+            melody_curve.write_line(scene, line, line_fps=model.fps)
+            scene.frame_end = scene.frame_start + int(round(length * dance_scene.scene_fps(scene))) - 1
         else:
             use_melody = False
         if args.seconds:

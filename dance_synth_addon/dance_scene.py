@@ -167,5 +167,6 @@ def continue_take(context, arm_obj, p, extra_seconds):
     m.local_rot, m.root_pos, m.contacts = Q.continuity(full_rot, axis=0), full_root, full_c
     m.info["continued_from"] = action.name
     new = bake.bake_motion(context, arm_obj, m, start_frame=start)
-    context.scene.frame_end = max(context.scene.frame_end, start + new["dance_contacts"].__len__() // 2 - 1)
+    n_frames = json.loads(new[bake.ACTION_KEY])["frames"]
+    context.scene.frame_end = max(context.scene.frame_end, start + n_frames - 1)
     return new
