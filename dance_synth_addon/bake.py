@@ -30,9 +30,7 @@ def to_core(v):
 
 def rest_floor_offset(skel):
     """Core y offset that puts the rest pose's lowest point (toe tips) on the floor."""
-    rest = skel.rest_positions()
-    low = min(rest[:, 1].min(), min(rest[skel.index[n], 1] + t[1] for n, t in skel.tips.items()))
-    return -float(low)
+    return skel.rest_hips_height()
 
 
 def _bone_tail(skel, j, rest):

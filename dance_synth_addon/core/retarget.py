@@ -122,8 +122,7 @@ def retarget(skel, local_rot, root_pos, rig, mapping, contacts=None, clean_feet=
             W[:, i] = quat.identity((T,))
     hips = rig.index(mapping["Hips"])
     scale = leg_length(rig, mapping) / skel.leg_length()
-    rest = skel.rest_positions()
-    src_hips_height = -min(rest[:, 1].min(), min(rest[skel.index[n], 1] + t[1] for n, t in skel.tips.items()))
+    src_hips_height = skel.rest_hips_height()
     floor = rig_floor(rig, mapping)
     # horizontal travel scales with leg length; height with the rig's own hips height over its floor,
     # so feet that touch the floor in the dance touch the rig's floor

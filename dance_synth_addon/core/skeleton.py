@@ -126,6 +126,12 @@ class Skeleton:
     def rest_positions(self):
         return fk(self, quat.identity((len(self.names),)), np.zeros(3))[0]
 
+    def rest_hips_height(self):
+        """Height of the root above the rest pose's lowest point (joints and end sites), metres."""
+        rest = self.rest_positions()
+        low = min(rest[:, 1].min(), min(rest[self.index[n], 1] + t[1] for n, t in self.tips.items()))
+        return -float(low)
+
 
 def fk(skel, local_rot, root_pos):
     """Forward kinematics.

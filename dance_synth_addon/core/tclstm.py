@@ -23,6 +23,7 @@ class _Conv:
         self.span = (self.k - 1) * dilation + 1
         # the taps that read the past, stacked for one matmul over a gathered buffer
         self.past = np.ascontiguousarray(self.taps[:-1].reshape(-1, self.taps.shape[2])) if self.k > 1 else None
+        self.past_offsets = [(self.k - 1 - i) * dilation for i in range(self.k - 1)]  # frames back per past tap
 
     def full(self, x):
         """x (B, T, in) -> (B, T, out), zero history before t = 0."""
@@ -150,8 +151,7 @@ class TCLSTM:
         ring.push(x)
         out = x @ conv.taps[-1] + conv.b
         if conv.past is not None:
-            offs = [(conv.k - 1 - i) * conv.d for i in range(conv.k - 1)]
-            out += ring.gather(offs) @ conv.past
+            out += ring.gather(conv.past_offsets) @ conv.past
         return out
 
     def step(self, state, x, cond_t):
