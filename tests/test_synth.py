@@ -34,6 +34,51 @@ def test_melody_switches_control_on(tiny_model):
     assert np.all(np.isfinite(still.local_rot))
 
 
+def test_melody_speed_index_gives_the_raw_melody_line():
+    """The feature velocities of the melody joints sum to the unsmoothed dance melody line."""
+    from dance_synth_addon.core import features, melody
+    from dance_synth_addon.core.skeleton import MELODY_JOINTS
+    skel = Skeleton.default()
+    rng = np.random.default_rng(0)
+    T = 40
+    rot = quat.exp(np.cumsum(rng.normal(0, 0.05, (T, len(skel.names), 3)), axis=0))
+    root = np.cumsum(rng.normal(0, 0.02, (T, 3)), axis=0) + [0, 0.9, 0]
+    x = features.encode(skel, rot, root, 30.0)
+    sp = features.melody_speed_index(skel)
+    raw = np.linalg.norm(x[:, sp], axis=-1).sum(-1)
+    pos, _ = fk(skel, rot, root)
+    ref = np.linalg.norm(np.diff(pos[:, skel.idx(MELODY_JOINTS)], axis=0), axis=-1).sum(-1) * 30.0
+    assert np.allclose(raw[1:], ref, atol=1e-9)
+    # and with no smoothing the melody line is that same sum
+    assert np.allclose(melody.dance_melody_line(pos, 30.0, skel.idx(MELODY_JOINTS))[1:].mean(), ref.mean(), rtol=0.05)
+
+
+def test_control_loop_gain_zero_is_the_open_loop_trend(tiny_model):
+    from dance_synth_addon.core import melody
+    target = np.sin(np.linspace(0, 6, 90)) + 3.0
+    loop = synth.ControlLoop(tiny_model, target, 2, 0.0)
+    zero = [np.zeros((2, c.shape[1]), np.float32) for c in loop.w]
+    out = loop.add(zero, 40, np.zeros((2, tiny_model.D), np.float32))
+    want = (melody.control_signal(target, tiny_model.fps)[40] / tiny_model.control_scale) @ loop.w[0]
+    assert np.allclose(out[0], want[None], atol=1e-5)
+    with pytest.raises(InputError, match="gain"):
+        synth.ControlLoop(tiny_model, target, 1, -1.0)
+
+
+def test_closed_loop_control_follows_the_requested_line():
+    """Bundled weights: the produced melody line follows drawn curves far better with feedback
+    (measured over several curves in benchmarks/control.py; this pins the effect, not the number)."""
+    if not os.path.exists(synth.wmod.DEFAULT_PATH):
+        pytest.skip("no bundled weights file")
+    from dance_synth_addon.core import melody
+    model = synth.load_model()
+    n = int(20 * model.fps)
+    curve = melody.preset_curve("PULSES", n, model.fps, 60.0)
+    r = {g: np.mean([m.info["melody_r"] for m in synth.generate("salsa", 20.0, seed=2, takes=2, melody=curve,
+                                                               model=model, control_gain=g)]) for g in (0.0, 4.0)}
+    assert r[4.0] > 0.5 and r[4.0] > r[0.0] + 0.2, r
+
+
 @pytest.mark.parametrize("kw,err,msg", [
     (dict(style="tango"), InputError, "valid styles: waltz, salsa"),
     (dict(seconds=0), InputError, "positive"),

@@ -14,7 +14,7 @@ hard-codes an index. Decoding uses root + rot (+ contact); pos/vel are for the m
 import numpy as np
 
 from . import quat
-from .skeleton import fk, TOES, FEET
+from .skeleton import fk, TOES, FEET, MELODY_JOINTS
 
 CONTACT_HEIGHT = 0.05   # m above the joint's rest height over the floor
 CONTACT_SPEED = 0.45    # m/s
@@ -29,6 +29,13 @@ def layout(n_joints):
         start += size
     out["size"] = start
     return out
+
+
+def melody_speed_index(skel):
+    """(M, 3) feature indices of the velocity of each melody-line joint (skeleton.MELODY_JOINTS):
+    the norm of each row, summed, is the frame's unsmoothed dance melody value (m/s)."""
+    v0 = layout(len(skel.names))["vel"][0]
+    return np.array([[v0 + 3 * j + i for i in range(3)] for j in skel.idx(MELODY_JOINTS)])
 
 
 def _sl(lay, name):

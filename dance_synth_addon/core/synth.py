@@ -133,13 +133,53 @@ def requested_line(model, style, melody, n_frames):
 
 
 NOISE_CORRELATION = 0.95  # frame-to-frame correlation of the sampling noise (see generate_steps)
+CONTROL_GAIN = 4.0        # feedback gain of the melody control (see ControlLoop); 0 = open loop
+LEVEL_TAU_S = 0.1         # time constant of the running estimate of the dance's own melody level
+
+
+class ControlLoop:
+    """The melody control signal, closed around the dance being generated.
+
+    Training feeds the model L(t + k*dt) - L(t) of the data (the paper's trend signal), where the
+    dance's own level L(t) and the requested one are the same curve. At synthesis time they are
+    not: a take that is slower than requested would be told "stay flat" forever. So the signal is
+    the requested trend plus gain * (requested L(t) - the take's own running level), the level
+    estimated causally from the sampled joint speeds (an exponential average, LEVEL_TAU_S). With
+    gain 0 this is exactly the open-loop trend of the requested line. benchmarks/control.py
+    measures the effect (Pearson r of requested vs produced melody line).
+    """
+
+    def __init__(self, model, target, takes, gain):
+        if not np.isfinite(gain) or gain < 0:
+            raise InputError(f"control gain must be >= 0, got {gain}")
+        self.trend = melody_mod.control_signal(target, model.fps)            # (T, P)
+        self.target = target
+        self.gain = float(gain)
+        self.scale = model.control_scale
+        self.start = model.seed_frames
+        self.P = self.trend.shape[1]
+        self.w = [blk["cond_w"][:self.P] for blk in model.net.blocks]        # melody rows of the 1x1 convs
+        sp = features.melody_speed_index(model.skel)                         # (M, 3) vel dims
+        self.sp, self.sp_mean, self.sp_std = sp, model.mean[sp], model.std[sp]
+        self.alpha = 1.0 - np.exp(-1.0 / (LEVEL_TAU_S * model.fps))
+        self.level = None
+
+    def add(self, cond_t, t, prev_frame):
+        """Add the melody control of frame t to the per-block conditioning terms; prev_frame (K, D)
+        is the last normalised frame (seed or sampled), whose joint speeds update the level."""
+        inst = np.linalg.norm(prev_frame[:, self.sp] * self.sp_std + self.sp_mean, axis=-1).sum(-1)
+        self.level = inst if self.level is None else self.level + self.alpha * (inst - self.level)
+        error = self.target[t] - self.level if t >= self.start else np.zeros_like(self.level)
+        c = ((self.trend[t][None] + self.gain * error[:, None]) / self.scale).astype(np.float32)  # (K, P)
+        return [ct + c @ w for ct, w in zip(cond_t, self.w)]
 
 
 def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
-             foot_lock=True, model=None, progress=None, cancel=None, noise_correlation=NOISE_CORRELATION):
+             foot_lock=True, model=None, progress=None, cancel=None, noise_correlation=NOISE_CORRELATION,
+             control_gain=None):
     """Make `takes` dances of `seconds` in `style` (see generate_steps); returns [Motion]."""
     it = generate_steps(style, seconds, seed, takes, temperature, melody, seed_motion, foot_lock, model,
-                        noise_correlation)
+                        noise_correlation, control_gain)
     while True:
         try:
             frac = next(it)
@@ -155,7 +195,7 @@ def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed
 
 
 def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
-                   foot_lock=True, model=None, noise_correlation=NOISE_CORRELATION):
+                   foot_lock=True, model=None, noise_correlation=NOISE_CORRELATION, control_gain=None):
     """Generator form of generate(): yields progress fractions, returns [Motion] (StopIteration.value).
 
     melody: None (random dance) or a relative curve sampled at the model fps (music, MIDI or
@@ -166,6 +206,7 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
     draws form an AR(1) process with `noise_correlation` between frames (marginally N(0, 1), as in
     the paper, but without the white frame-to-frame jitter that independent draws put into the
     joint speeds, and so into the melody line). 0 gives independent draws.
+    control_gain: feedback of the melody control (ControlLoop); None = CONTROL_GAIN.
     """
     model = model or load_model()
     seconds = _check_params(model, style, seconds, takes, temperature)
@@ -188,18 +229,16 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
             raise InputError(f"the weights carry no seed clips for {style!r}; pass a seed motion")
         for k in range(K):
             X[k, :S] = (clips[int(rngs[k].integers(len(clips)))] - model.mean) / model.std
-    # control
-    if melody is not None:
-        target = requested_line(model, style, melody, T)
-        ctrl = melody_mod.control_signal(target, fps) / model.control_scale
-        on = 1.0
-    else:
-        target = None
-        ctrl = np.zeros((T, model.cfg["control_points"]))
-        on = 0.0
+    # control: the static part (control flag, style) is precomputed; the melody part is built per
+    # frame, closed-loop (see ControlLoop)
+    on = 1.0 if melody is not None else 0.0
+    target = requested_line(model, style, melody, T) if melody is not None else None
+    loop = ControlLoop(model, target, K, CONTROL_GAIN if control_gain is None else control_gain) \
+        if target is not None else None
     onehot = np.zeros(len(model.styles))
     onehot[si] = 1.0
-    cond_all = np.concatenate([ctrl * on, np.full((T, 1), on), np.broadcast_to(onehot, (T, len(onehot)))],
+    P = model.cfg["control_points"]
+    cond_all = np.concatenate([np.zeros((T, P)), np.full((T, 1), on), np.broadcast_to(onehot, (T, len(onehot)))],
                               axis=1).astype(np.float32)
     net = model.net
     state = net.init_state(K)
@@ -215,6 +254,8 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
             cts = [c[0] for c in net.cond_terms(chunk)]
             base = t
         cond_t = [np.broadcast_to(c[t - base], (K, c.shape[1])) for c in cts]
+        if loop is not None:
+            cond_t = loop.add(cond_t, t, X[:, t - 1])
         mu, ls, lg = net.step(state, X[:, t - 1], cond_t)
         if t >= S:
             eps = a * eps + b * np.stack([r.standard_normal(Dc).astype(np.float32) for r in rngs])
