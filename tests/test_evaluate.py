@@ -1,0 +1,92 @@
+"""training/evaluate.py: each metric on inputs with a known answer, and the small evaluation mode
+end to end (the CI mode of benchmarks/quality.py): metrics finite, real beats noise."""
+import os
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="evaluation runs on the training side (torch)")
+pytest.importorskip("scipy", reason="FID uses scipy.linalg.sqrtm")
+from training import evaluate as E  # noqa: E402
+from training import data as data_mod  # noqa: E402
+from dance_synth_addon.core.skeleton import Skeleton  # noqa: E402
+
+
+def test_frechet_distance_known_values():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(400, 5))
+    assert abs(E.frechet(a, a)) < 1e-6
+    shift = np.array([1.0, -2.0, 0.5, 0.0, 3.0])
+    assert np.isclose(E.frechet(a, a + shift), (shift ** 2).sum(), rtol=1e-6)
+    # scaled copy: covariance 4 S, so the trace term is tr(S) + 4 tr(S) - 2 * 2 tr(S) = tr(S)
+    s = np.cov(a, rowvar=False)
+    assert np.isclose(E.frechet(a, 2 * a), np.trace(s) + ((a.mean(0)) ** 2).sum(), rtol=1e-5)
+
+
+def test_beat_scores():
+    music = np.array([1.0, 2.0, 3.0, 4.0])
+    assert E.beat_align_score(music, music) == pytest.approx(1.0)
+    assert E.beat_align_score(music + E.BAS_SIGMA_S, music) == pytest.approx(np.exp(-0.5))
+    assert E.rhythm_hit_rate(music + 0.05, music) == 1.0
+    assert E.rhythm_hit_rate(np.array([1.0, 1.5, 2.0, 2.5]), music) == 0.5
+    assert np.isnan(E.rhythm_hit_rate(np.array([]), music))
+
+
+def test_motion_beats_at_speed_minima():
+    """A hand swinging with speed minima every 0.5 s gives motion beats there."""
+    fps = 30.0
+    skel = Skeleton.default()
+    t = np.arange(int(4 * fps)) / fps
+    rest = skel.rest_positions() + [0, 0.9, 0]
+    pos = np.repeat(rest[None], len(t), 0)
+    pos[:, :, 0] += 0.3 * np.sin(2 * np.pi * t)[:, None]  # speed is lowest at the turning points
+    beats = E.motion_beats(pos, fps)
+    want = np.arange(0.25, 4.0, 0.5)
+    d = np.abs(beats[:, None] - want[None]).min(1)
+    assert len(beats) >= len(want) - 1 and d.max() <= 1.5 / fps
+
+
+def test_pfc_and_foot_skating():
+    fps = 30.0
+    skel = Skeleton.default()
+    rest = skel.rest_positions() + [0, skel.rest_hips_height(), 0]
+    T = 60
+    still = np.repeat(rest[None], T, 0)
+    assert E.pfc(skel, still, fps) == 0.0
+    assert E.foot_skating(skel, still, fps) == 0.0
+    slide = still.copy()
+    slide[:, :, 2] += np.arange(T)[:, None] * (0.3 / fps)       # the whole body glides at 0.3 m/s
+    assert E.foot_skating(skel, slide, fps) == pytest.approx(0.3, rel=1e-6)
+
+
+def test_mean_pairwise_groups():
+    x = np.array([[0.0], [1.0], [10.0], [12.0]])
+    g = [0, 0, 1, 1]
+    assert E.mean_pairwise(x, g, same=True) == pytest.approx(1.5)
+    assert E.mean_pairwise(x, g, same=False) == pytest.approx((10 + 12 + 9 + 11) / 4)
+
+
+def test_kinetic_and_geometric_features_shapes():
+    skel = Skeleton.default()
+    rng = np.random.default_rng(1)
+    pos = skel.rest_positions()[None] + [0, 0.9, 0] + rng.normal(0, 0.01, (50, len(skel.names), 3))
+    k = E.kinetic_features(pos, 30.0)
+    g = E.geometric_features(skel, pos)
+    assert k.shape == (3 * len(skel.names),) and np.all(np.isfinite(k))
+    assert g.ndim == 1 and np.all((g >= 0) & (g <= 1))
+
+
+@pytest.mark.skipif(not os.path.isdir(data_mod.DATA_DIR), reason=f"training data not found at {data_mod.DATA_DIR}")
+def test_small_evaluation_real_beats_noise():
+    res = E.evaluate(E.SMALL, aclstm_ckpt=None, log=lambda *_: None)
+    assert res["classifier_accuracy"] > 1.0 / len(E.SMALL.styles)
+    rows = [r for r in res["rows"] if "fid" in r]
+    for r in rows:
+        for k in ("fid", "div1", "fid_k", "fid_g", "div_k", "div_g", "pfc"):
+            assert np.isfinite(r[k]), (r["method"], r["style"], k)
+    for style in E.SMALL.styles:
+        by = {r["method"]: r for r in rows if r["style"] == style and r["mode"] == "random"}
+        for k in ("fid", "fid_k", "fid_g"):
+            assert by["real"][k] < by["noise"][k], (style, k)
+    music = [r for r in rows if r["method"] == "ours" and r["mode"] == "music"]
+    assert music and all(np.isfinite(r["melody_r"]) and np.isfinite(r["hit_rate"]) for r in music)

@@ -1,0 +1,561 @@
+"""Evaluation of generated dance against real dance: the paper's metrics, the field's current ones,
+and melody consistency, for TC-LSTM (the shipped numpy path), acLSTM (training/aclstm.py) and
+TC-LSTM with the control switched off; real validation dances are the reference row.
+
+Metrics (all on world joint positions of the dance skeleton, at the model rate, after the seed frames):
+- FID (paper): Frechet distance between embeddings of a style classifier of our own (3 temporal
+  convolutions + 1 BiLSTM, trained here on real training windows), generated vs real training windows.
+- Diversity I/II/III (paper): mean pairwise distance of classifier embeddings between clips with
+  different seed frames (I), same seed frames and different melody lines (II; in random mode: same
+  seed frames, different takes), same seed frames and same melody line (III, multimodality).
+- Rhythm hit rate (paper, after Lee et al. 2019): share of motion beats (local minima of the mean
+  joint speed) within HIT_TOLERANCE_S of a music beat (librosa.beat.beat_track).
+- FID_k / FID_g, Div_k / Div_g: Frechet distance and mean pairwise distance of kinetic and geometric
+  features (our implementations after AIST++'s: per-joint horizontal/vertical kinetic energy and
+  acceleration; Mueller-style boolean relations), normalised by the real features' statistics as
+  Bailando does. Values do not compare across skeletons or datasets, only across rows here.
+- BAS: Beat Alignment Score, Bailando's definition: mean over music beats of
+  exp(-d^2 / (2 sigma^2)), d the distance to the nearest motion beat, sigma 3 frames at 60 fps.
+- PFC: EDGE's physical foot contact score (x 10^4, as EDGE reports it).
+- Foot skating: mean horizontal ankle speed while the foot is in contact (contacts from height + speed).
+- Melody r: Pearson r between the requested and the produced dance melody line.
+
+    python training/evaluate.py [--small] [--out runs/eval/results.json]
+
+benchmarks/quality.py runs this and writes benchmarks/RESULTS.md with plots.
+"""
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+from training import data as data_mod  # noqa: E402
+from dance_synth_addon.core import features, melody, synth  # noqa: E402
+from dance_synth_addon.core.skeleton import fk, FEET, TOES, MELODY_JOINTS  # noqa: E402
+
+HIT_TOLERANCE_S = 0.1        # rhythm hit rate: a motion beat within this of a music beat is a hit
+BAS_SIGMA_S = 3.0 / 60.0     # Bailando: sigma = 3 frames at 60 fps
+BEAT_SMOOTH_S = 5.0 / 60.0   # Bailando smooths the joint speed with sigma = 5 frames at 60 fps
+
+
+@dataclasses.dataclass
+class EvalConfig:
+    styles: tuple = ("waltz", "rumba", "chacha", "tango", "modern", "salsa")
+    seconds: float = 10.0        # per generated clip, seed frames included
+    seeds: int = 5               # seed-frame groups per style (paper: 5)
+    takes: int = 3               # takes per seed (and per melody line)
+    melodies: int = 2            # melody lines per seed in music-to-dance
+    clf_window: int = 240        # frames per classifier window (8 s at 30 fps)
+    clf_epochs: int = 12
+    clf_batches: int = 60        # batches of 32 per epoch
+    seed: int = 0
+
+
+SMALL = EvalConfig(styles=("waltz", "salsa"), seconds=9.0, seeds=2, takes=2, clf_window=120, clf_epochs=3,
+                   clf_batches=20)
+
+
+# ------------------------------------------------------------------ features of a motion
+def positions(skel, rot, root):
+    return fk(skel, rot, root)[0]
+
+
+def kinetic_features(pos, fps):
+    """(T, J, 3) -> (3J,): per joint mean horizontal and vertical kinetic energy (unit mass, 0.5 v^2)
+    and mean acceleration magnitude."""
+    v = np.diff(pos, axis=0) * fps
+    a = np.diff(v, axis=0) * fps
+    kh = 0.5 * (v[..., 0] ** 2 + v[..., 2] ** 2).mean(0)
+    kv = 0.5 * (v[..., 1] ** 2).mean(0)
+    ae = np.linalg.norm(a, axis=-1).mean(0)
+    return np.concatenate([kh, kv, ae])
+
+
+def geometric_features(skel, pos):
+    """(T, J, 3) -> (G,): fraction of frames for which each boolean pose relation holds (after
+    Mueller et al.'s relational features: hands above head/shoulders, hands in front/behind, hands
+    apart, feet apart, feet crossed, foot raised, knees and elbows bent)."""
+    i = skel.index
+    P = lambda n: pos[:, i[n]]  # noqa: E731
+    up = np.array([0.0, 1.0, 0.0])
+    hips_l, hips_r = P("LeftUpLeg"), P("RightUpLeg")
+    lateral = hips_l - hips_r
+    lateral[:, 1] = 0
+    lateral /= np.linalg.norm(lateral, axis=-1, keepdims=True) + 1e-9
+    fwd = np.cross(lateral, up)                                          # +Z facing when left = +X
+    root = P("Hips")
+    hb = np.linalg.norm(hips_l - hips_r, axis=-1).mean() + 1e-9           # body scale: hip width
+
+    def angle(a, b, c):
+        u, w = P(a) - P(b), P(c) - P(b)
+        cosv = (u * w).sum(-1) / (np.linalg.norm(u, axis=-1) * np.linalg.norm(w, axis=-1) + 1e-9)
+        return np.degrees(np.arccos(np.clip(cosv, -1, 1)))
+
+    rel = []
+    for s in ("Left", "Right"):
+        hand = P(s + "Hand")
+        rel += [hand[:, 1] > P("Head")[:, 1], hand[:, 1] > P(s + "Arm")[:, 1],
+                ((hand - root) * fwd).sum(-1) > hb, ((hand - root) * fwd).sum(-1) < -hb,
+                angle(s + "Arm", s + "ForeArm", s + "Hand") < 120, angle(s + "UpLeg", s + "Leg", s + "Foot") < 150,
+                P(s + "Foot")[:, 1] - np.minimum(P("LeftFoot")[:, 1], P("RightFoot")[:, 1]) > 0.5 * hb,
+                ((P(s + "Foot") - root) * fwd).sum(-1) > hb]
+    rel += [np.linalg.norm(P("LeftHand") - P("RightHand"), axis=-1) > 4 * hb,
+            np.linalg.norm(P("LeftFoot") - P("RightFoot"), axis=-1) > 2.5 * hb,
+            ((P("LeftFoot") - P("RightFoot")) * lateral).sum(-1) < 0,      # feet crossed
+            root[:, 1] < 0.8 * np.median(root[:, 1])]                       # crouch relative to its own stance
+    return np.stack(rel, axis=1).astype(np.float64).mean(0)
+
+
+def melody_line(skel, pos, fps):
+    return melody.dance_melody_line(pos, fps, skel.idx(MELODY_JOINTS))
+
+
+def motion_beats(pos, fps):
+    """Beat times (s): local minima of the mean joint speed, Gaussian-smoothed (Bailando)."""
+    v = np.linalg.norm(np.diff(pos, axis=0), axis=-1).mean(-1)
+    v = melody.gaussian_smooth(v, BEAT_SMOOTH_S * fps)
+    k = np.where((v[1:-1] < v[:-2]) & (v[1:-1] < v[2:]))[0] + 1
+    return (k + 1) / fps
+
+
+def beat_align_score(motion_b, music_b, sigma=BAS_SIGMA_S):
+    if len(music_b) == 0 or len(motion_b) == 0:
+        return float("nan")
+    d = np.abs(np.asarray(music_b)[:, None] - np.asarray(motion_b)[None]).min(1)
+    return float(np.mean(np.exp(-d ** 2 / (2 * sigma ** 2))))
+
+
+def rhythm_hit_rate(motion_b, music_b, tol=HIT_TOLERANCE_S):
+    if len(music_b) == 0 or len(motion_b) == 0:
+        return float("nan")
+    d = np.abs(np.asarray(motion_b)[:, None] - np.asarray(music_b)[None]).min(1)
+    return float(np.mean(d <= tol))
+
+
+def pfc(skel, pos, fps):
+    """EDGE's physical foot contact score for one clip (x 10^4). Y is up here."""
+    dt = 1.0 / fps
+    rv = np.diff(pos[:, 0], axis=0) / dt
+    ra = np.diff(rv, axis=0) / dt
+    ra[:, 1] = np.maximum(ra[:, 1], 0)
+    ra = np.linalg.norm(ra, axis=-1)
+    ra /= max(ra.max(), 1e-12)
+    idx = [skel.index[n] for n in (FEET[0], TOES[0], FEET[1], TOES[1])]
+    feet = pos[:, idx][:, :, [0, 2]]
+    fv = np.linalg.norm(feet[2:] - feet[1:-1], axis=-1)
+    left, right = np.minimum(fv[:, 0], fv[:, 1]), np.minimum(fv[:, 2], fv[:, 3])
+    return float((left * right * ra).mean() * 1e4)
+
+
+def foot_skating(skel, pos, fps):
+    c = features.foot_contacts(skel, pos, fps)
+    sp = []
+    for k, name in enumerate(FEET):
+        v = np.linalg.norm(np.diff(pos[:, skel.index[name], [0, 2]], axis=0), axis=-1) * fps
+        m = c[1:, k] > 0.5
+        if m.any():
+            sp.append(v[m])
+    return float(np.concatenate(sp).mean()) if sp else float("nan")
+
+
+def frechet(a, b):
+    """Frechet distance between Gaussians fitted to rows of a and b."""
+    from scipy import linalg
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    mu1, mu2 = a.mean(0), b.mean(0)
+    s1, s2 = np.atleast_2d(np.cov(a, rowvar=False)), np.atleast_2d(np.cov(b, rowvar=False))
+    covmean = linalg.sqrtm(s1 @ s2).real   # few clips per style: singular covariances are expected
+    return float(((mu1 - mu2) ** 2).sum() + np.trace(s1) + np.trace(s2) - 2 * np.trace(covmean))
+
+
+def mean_pairwise(x, groups=None, same=None):
+    """Mean Euclidean distance over pairs of rows; with groups, only pairs in the same group
+    (same=True) or in different groups (same=False)."""
+    x = np.asarray(x)
+    d = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    iu = np.triu_indices(len(x), 1)
+    m = np.ones(len(iu[0]), bool)
+    if groups is not None:
+        g = np.asarray(groups)
+        eq = g[iu[0]] == g[iu[1]]
+        m = eq if same else ~eq
+    return float(d[iu][m].mean()) if m.any() else float("nan")
+
+
+# ------------------------------------------------------------------ the style classifier (FID features)
+class StyleClassifier(nn.Module):
+    """3 temporal convolutions + 1 BiLSTM (the paper's FID feature extractor); the time-averaged
+    BiLSTM output is the embedding."""
+
+    def __init__(self, d_in, n_styles, ch=64, hidden=32):
+        super().__init__()
+        self.conv = nn.Sequential(nn.Conv1d(d_in, ch, 5, padding=2), nn.ReLU(),
+                                  nn.Conv1d(ch, ch, 5, padding=2, stride=2), nn.ReLU(),
+                                  nn.Conv1d(ch, ch, 5, padding=2, stride=2), nn.ReLU())
+        self.lstm = nn.LSTM(ch, hidden, batch_first=True, bidirectional=True)
+        self.fc = nn.Linear(2 * hidden, n_styles)
+
+    def embed(self, x):                      # x (B, T, d_in)
+        h = self.conv(x.transpose(1, 2)).transpose(1, 2)
+        y, _ = self.lstm(h)
+        return y.mean(1)
+
+    def forward(self, x):
+        return self.fc(self.embed(x))
+
+
+def classifier_input(feats, skel):
+    """Raw feature frames (T, D) -> what the classifier sees: root deltas/height, joint positions and
+    velocities in the heading frame (no rotations: skeleton-agnostic body motion)."""
+    lay = features.layout(len(skel.names))
+    idx = np.r_[lay["root"][0]:lay["root"][1], lay["pos"][0]:lay["pos"][1], lay["vel"][0]:lay["vel"][1]]
+    return feats[:, idx]
+
+
+class Classifier:
+    def __init__(self, net, mean, std):
+        self.net, self.mean, self.std = net, mean, std
+
+    def embed(self, clips):
+        """[(T, d) classifier inputs] -> (N, 64) embeddings."""
+        self.net.eval()
+        with torch.no_grad():
+            return np.concatenate([self.net.embed(torch.from_numpy(((c - self.mean) / self.std)[None].astype(np.float32))).numpy()
+                                   for c in clips])
+
+    def predict(self, clips):
+        self.net.eval()
+        with torch.no_grad():
+            return np.array([int(self.net(torch.from_numpy(((c - self.mean) / self.std)[None].astype(np.float32))).argmax())
+                             for c in clips])
+
+
+def train_classifier(train_seqs, val_windows, styles, cfg, skel, log=print):
+    """Style classifier on random windows of the training split (class-balanced); returns the
+    Classifier and its accuracy on the validation windows [(style, input)]."""
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    by_style = {s: [classifier_input(d["features"], skel) for d in train_seqs
+                    if d["style"] == s and len(d["features"]) > cfg.clf_window] for s in styles}
+    by_style = {s: v for s, v in by_style.items() if v}
+    allx = np.concatenate([x for v in by_style.values() for x in v])
+    mean, std = allx.mean(0), np.maximum(allx.std(0), 1e-2)
+    net = StyleClassifier(allx.shape[1], len(styles))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3, weight_decay=1e-4)
+    W = cfg.clf_window
+    present = list(by_style)
+    for ep in range(cfg.clf_epochs):
+        net.train()
+        tot = 0.0
+        for _ in range(cfg.clf_batches):
+            xs, ys = [], []
+            for _ in range(32):
+                s = present[int(rng.integers(len(present)))]
+                seq = by_style[s][int(rng.integers(len(by_style[s])))]
+                o = int(rng.integers(0, len(seq) - W))
+                xs.append((seq[o:o + W] - mean) / std)
+                ys.append(styles.index(s))
+            x = torch.from_numpy(np.stack(xs).astype(np.float32))
+            loss = nn.functional.cross_entropy(net(x), torch.tensor(ys))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            tot += float(loss.detach()) / cfg.clf_batches
+        log(f"classifier epoch {ep + 1}/{cfg.clf_epochs}: loss {tot:.3f}")
+    clf = Classifier(net, mean, std)
+    acc = float("nan")
+    if val_windows:
+        pred = clf.predict([w for _, w in val_windows])
+        acc = float(np.mean(pred == np.array([styles.index(s) for s, _ in val_windows])))
+    return clf, acc
+
+
+# ------------------------------------------------------------------ clips
+@dataclasses.dataclass
+class Clip:
+    method: str
+    mode: str            # "random" or "music"
+    style: str
+    seed_group: int
+    melody_id: int       # -1 in random mode
+    feats: np.ndarray    # (T, D) raw feature frames (re-encoded from the final motion)
+    pos: np.ndarray      # (T, J, 3) world positions
+    requested: np.ndarray = None
+    music_beats: np.ndarray = None   # seconds from clip start
+
+
+def windows(seq_feats, W, step):
+    return [seq_feats[o:o + W] for o in range(0, len(seq_feats) - W + 1, step)]
+
+
+def load_songs(seqs, data_dir, fps):
+    """Validation songs with audio + the example song: [(name, music melody line, beat times s)]."""
+    import librosa
+    out = []
+    seen = set()
+    paths = []
+    for d in seqs:
+        if d["valid"] and d["source"] == "tang2018" and d["song"] not in seen:
+            for folder in sorted(os.listdir(os.path.join(data_dir, "tang2018"))):
+                cfgp = os.path.join(data_dir, "tang2018", folder, "config.json")
+                mp3 = os.path.join(data_dir, "tang2018", folder, "audio.mp3")
+                if os.path.exists(mp3) and os.path.exists(cfgp):
+                    c = json.load(open(cfgp))
+                    if f"{c['start_position']}-{c['end_position']}" == d["song"]:
+                        paths.append((folder, mp3, c["start_position"] / 25.0))
+                        seen.add(d["song"])
+                        break
+    paths.append(("example_song", os.path.join(ROOT, "examples", "example_song.wav"), 0.0))
+    for name, p, start in paths:
+        y, sr = librosa.load(p, sr=22050, mono=True)
+        y = y[int(start * sr):]
+        line = melody.music_melody_line(y, sr, fps)
+        _, beats = librosa.beat.beat_track(y=y, sr=sr, units="time")
+        out.append((name, line, np.asarray(beats)))
+    return out
+
+
+def make_clips(cfg, model, ac, seqs, songs, skel, log=print):
+    """Generated clips for every method/mode/style, with seed frames from held-out dances."""
+    fps = model.fps
+    S = model.seed_frames
+    T = int(round(cfg.seconds * fps))
+    rng = np.random.default_rng(cfg.seed)
+    clips = []
+    for si, style in enumerate(cfg.styles):
+        pool = [d for d in seqs if d["style"] == style and d["valid"] and not d["mirrored"]] or \
+               [d for d in seqs if d["style"] == style and not d["mirrored"]]
+        for g in range(cfg.seeds):
+            d = pool[g % len(pool)]
+            o = int(rng.integers(0, max(1, len(d["features"]) - S)))
+            seed_feats = d["features"][o:o + S].astype(np.float64)
+            if len(seed_feats) < S:
+                continue
+            runs = [("random", -1, None)]
+            for m in range(cfg.melodies):
+                k = (g * cfg.melodies + m) % len(songs)
+                name, line, beats = songs[k]
+                off = int(rng.integers(0, max(1, len(line) - T)))
+                seg = line[off:off + T]
+                if len(seg) < T:
+                    seg = np.concatenate([seg, np.full(T - len(seg), seg[-1] if len(seg) else 0.0)])
+                b = beats - off / fps
+                runs.append(("music", k, (seg, b[(b >= 0) & (b < T / fps)])))
+            for mode, mid, mel in runs:
+                curve = None if mel is None else mel[0]
+                # music: the shipped closed-loop control, and the paper's open-loop trend (gain 0)
+                variants = [("ours, control off", None)] if mode == "random" else \
+                    [("ours", None), ("ours, open loop", 0.0)]
+                for method, gain in variants:
+                    ms = synth.generate(style, cfg.seconds, seed=cfg.seed * 1000 + g * 10 + mid + 1, takes=cfg.takes,
+                                        melody=curve, seed_motion=seed_feats, model=model, control_gain=gain)
+                    for mo in ms:
+                        x = features.encode(skel, mo.local_rot, mo.root_pos, fps)
+                        clips.append(Clip(method, mode, style, g, mid, x, positions(skel, mo.local_rot, mo.root_pos),
+                                          mo.requested, None if mel is None else mel[1]))
+                if mode == "music":   # the uncontrolled methods get the same song (for rhythm, melody r)
+                    req = ms[0].requested
+                    for src in [c for c in clips if c.style == style and c.seed_group == g and c.mode == "random"
+                                and c.method in ("ours, control off", "aclstm")][:cfg.takes * 2]:
+                        clips.append(dataclasses.replace(src, mode="music", melody_id=mid, requested=req,
+                                                         music_beats=mel[1]))
+                if mode == "random" and ac is not None:
+                    for x in _aclstm_clips(ac, model, seed_feats, style, T, cfg.takes):
+                        rot, root, _ = features.decode(skel, x)
+                        clips.append(Clip("aclstm", "random", style, g, -1, features.encode(skel, rot, root, fps),
+                                          positions(skel, rot, root)))
+        log(f"generated {style}: {sum(c.style == style for c in clips)} clips")
+    return clips
+
+
+def _aclstm_clips(ac, model, seed_feats, style, T, takes):
+    from training import aclstm
+    net, acfg, ck = ac
+    mean, std = np.asarray(ck["stats"]["mean"]), np.asarray(ck["stats"]["std"])
+    x0 = ((seed_feats - mean) / std)[None].repeat(takes, 0)
+    out = aclstm.synthesize(net, x0, list(acfg.styles).index(style), T, len(acfg.styles))
+    return [o.astype(np.float64) * std + mean for o in out]
+
+
+# ------------------------------------------------------------------ the evaluation
+def evaluate(cfg, weights=None, aclstm_ckpt=None, data_dir=data_mod.DATA_DIR, log=print):
+    t0 = time.time()
+    model = synth.Model(weights) if weights else synth.load_model()
+    skel, seqs, _ = data_mod.load_dataset(model.fps, data_dir, log=lambda *_: None)
+    seqs = [d for d in seqs if d["style"] in cfg.styles]
+    fps, S = model.fps, model.seed_frames
+    W = int(round(cfg.seconds * fps)) - S      # frames scored per clip
+    train = [d for d in seqs if not d["valid"]]
+    val = [d for d in seqs if d["valid"] and not d["mirrored"]]
+    val_windows = [(d["style"], classifier_input(w, skel)) for d in val for w in windows(d["features"], W, W)]
+    clf, acc = train_classifier(train, val_windows, list(cfg.styles), dataclasses.replace(cfg, clf_window=min(cfg.clf_window, W)),
+                                skel, log)
+    log(f"classifier validation accuracy {acc:.3f} on {len(val_windows)} windows")
+    ac = None
+    if aclstm_ckpt and os.path.exists(aclstm_ckpt):
+        from training import aclstm
+        ac = aclstm.load(aclstm_ckpt)
+    songs = load_songs(seqs, data_dir, fps)
+    clips = make_clips(cfg, model, ac, seqs, songs, skel, log)
+    # real references: training windows (the distribution) and validation windows (a real "method")
+    ref = {s: [w for d in train if d["style"] == s and not d["mirrored"] for w in windows(d["features"], W, W)]
+           for s in cfg.styles}
+    real_val = [Clip("real", "random", d["style"], i, -1, w, _pos_of(skel, w))
+                for i, d in enumerate(val) for w in windows(d["features"], W, W)]
+    real_val += noise_clips(skel, cfg, W, fps)
+    ref_emb = {s: clf.embed([classifier_input(w, skel) for w in v]) for s, v in ref.items() if v}
+    # embeddings in units of the real data's spread (as Bailando normalises its features), so
+    # FID and diversity do not depend on how saturated the classifier is
+    alle = np.concatenate(list(ref_emb.values()))
+    ne = (alle.mean(0), alle.std(0) + 1e-6)
+    ref_emb = {s: (e - ne[0]) / ne[1] for s, e in ref_emb.items()}
+    ref_pos = {s: [_pos_of(skel, w) for w in v] for s, v in ref.items()}
+    ref_k = {s: np.array([kinetic_features(p, fps) for p in v]) for s, v in ref_pos.items() if v}
+    ref_g = {s: np.array([geometric_features(skel, p) for p in v]) for s, v in ref_pos.items() if v}
+    allk, allg = np.concatenate(list(ref_k.values())), np.concatenate(list(ref_g.values()))
+    nk = (allk.mean(0), allk.std(0) + 1e-9)
+    ng = (allg.mean(0), allg.std(0) + 1e-9)
+
+    def scored(c):
+        """Drop the seed frames of generated clips (real windows have none)."""
+        return (c.feats[S:], c.pos[S:]) if c.method != "real" else (c.feats, c.pos)
+
+    rows = []
+    groups = {}
+    for c in clips + real_val:
+        groups.setdefault((c.method, c.mode, c.style), []).append(c)
+    for (method, mode, style), cs in sorted(groups.items()):
+        if style not in ref_emb:
+            continue
+        fs = [scored(c) for c in cs]
+        emb = (clf.embed([classifier_input(f, skel) for f, _ in fs]) - ne[0]) / ne[1]
+        kin = (np.array([kinetic_features(p, fps) for _, p in fs]) - nk[0]) / nk[1]
+        geo = (np.array([geometric_features(skel, p) for _, p in fs]) - ng[0]) / ng[1]
+        rk = (ref_k[style] - nk[0]) / nk[1]
+        rg = (ref_g[style] - ng[0]) / ng[1]
+        seedg = [c.seed_group for c in cs]
+        seed_mel = [f"{c.seed_group}/{c.melody_id}" for c in cs]
+        row = {"method": method, "mode": mode, "style": style, "n": len(cs),
+               "fid": frechet(emb, ref_emb[style]), "div1": mean_pairwise(emb, seedg, same=False),
+               "fid_k": frechet(kin, rk), "fid_g": frechet(geo, rg),
+               "div_k": mean_pairwise(kin), "div_g": mean_pairwise(geo),
+               "pfc": float(np.mean([pfc(skel, p, fps) for _, p in fs])),
+               "skate": float(np.nanmean([foot_skating(skel, p, fps) for _, p in fs]))}
+        if method != "real":
+            if mode == "random":
+                row["div2"] = mean_pairwise(emb, seedg, same=True)
+            elif method in ("ours", "ours, open loop"):
+                # same seed, different melody: pairs within a seed group whose melody differs
+                row["div2"] = _pairs_within(emb, seedg, seed_mel, differ=True)
+                row["div3"] = _pairs_within(emb, seedg, seed_mel, differ=False)
+        if mode == "music" and method != "real":
+            hr, bas, mr = [], [], []
+            for c, (_, p) in zip(cs, fs):
+                mb = motion_beats(p, fps)
+                beats = c.music_beats - S / fps
+                beats = beats[beats >= 0]
+                hr.append(rhythm_hit_rate(mb, beats))
+                bas.append(beat_align_score(mb, beats))
+                line = melody_line(skel, c.pos, fps)[S:]
+                if c.requested is not None and np.std(c.requested[S:]) > 0 and np.std(line) > 0:
+                    mr.append(np.corrcoef(c.requested[S:], line)[0, 1])
+            row.update(hit_rate=float(np.nanmean(hr)), bas=float(np.nanmean(bas)), melody_r=float(np.mean(mr)) if mr else float("nan"))
+        rows.append(row)
+    rows += _real_rhythm_rows(skel, val, songs, fps, data_dir)
+    overall = _overall(rows)
+    return {"config": dataclasses.asdict(cfg), "classifier_accuracy": acc, "val_windows": len(val_windows),
+            "rows": rows, "overall": overall, "wall_seconds": time.time() - t0,
+            "songs": [s[0] for s in songs], "has_aclstm": ac is not None,
+            "clips": clips + real_val}
+
+
+def noise_clips(skel, cfg, W, fps):
+    """A sanity floor: smooth random joint rotations on the dance skeleton (not dance at all)."""
+    from dance_synth_addon.core import quat
+    rng = np.random.default_rng(cfg.seed + 99)
+    out = []
+    h = skel.rest_hips_height()
+    for style in cfg.styles:
+        for g in range(cfg.seeds * cfg.takes):
+            rot = quat.exp(np.cumsum(rng.normal(0, 0.03, (W + 1, len(skel.names), 3)), axis=0))
+            root = np.cumsum(rng.normal(0, 0.01, (W + 1, 3)), axis=0) + [0.0, h, 0.0]
+            x = features.encode(skel, rot, root, fps)[1:]
+            out.append(Clip("noise", "random", style, g, -1, x, _pos_of(skel, x)))
+    return out
+
+
+def _pos_of(skel, feats):
+    rot, root, _ = features.decode(skel, np.asarray(feats, np.float64))
+    return positions(skel, rot, root)
+
+
+def _pairs_within(emb, seedg, key, differ):
+    d = np.linalg.norm(emb[:, None] - emb[None], axis=-1)
+    out = [d[i, j] for i in range(len(emb)) for j in range(i + 1, len(emb))
+           if seedg[i] == seedg[j] and ((key[i] != key[j]) == differ)]
+    return float(np.mean(out)) if out else float("nan")
+
+
+def _real_rhythm_rows(skel, val, songs, fps, data_dir):
+    """Rhythm hit rate and BAS of the real validation dances that have their music."""
+    import librosa
+    rows = []
+    for d in val:
+        if d["source"] != "tang2018":
+            continue
+        for folder in sorted(os.listdir(os.path.join(data_dir, "tang2018"))):
+            c = json.load(open(os.path.join(data_dir, "tang2018", folder, "config.json")))
+            mp3 = os.path.join(data_dir, "tang2018", folder, "audio.mp3")
+            if os.path.exists(mp3) and f"{c['start_position']}-{c['end_position']}" == d["song"]:
+                y, sr = librosa.load(mp3, sr=22050, mono=True)
+                y = y[int(c["start_position"] / 25.0 * sr):]
+                _, beats = librosa.beat.beat_track(y=y, sr=sr, units="time")
+                p = _pos_of(skel, d["features"])
+                mb = motion_beats(p, fps)
+                beats = beats[beats < len(p) / fps]
+                rows.append({"method": "real", "mode": "music", "style": d["style"], "n": 1, "name": d["name"],
+                             "hit_rate": rhythm_hit_rate(mb, beats), "bas": beat_align_score(mb, beats)})
+                break
+    return rows
+
+
+def _overall(rows):
+    out = {}
+    for r in rows:
+        key = (r["method"], r["mode"])
+        out.setdefault(key, []).append(r)
+    res = []
+    for (method, mode), rs in out.items():
+        agg = {"method": method, "mode": mode, "n": int(sum(r["n"] for r in rs))}
+        for k in ("fid", "div1", "div2", "div3", "hit_rate", "bas", "fid_k", "fid_g", "div_k", "div_g", "pfc", "skate", "melody_r"):
+            v = [r[k] for r in rs if k in r and np.isfinite(r[k])]
+            if v:
+                agg[k] = float(np.mean(v))
+        res.append(agg)
+    return res
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--small", action="store_true", help="few styles and clips (CI)")
+    ap.add_argument("--weights")
+    ap.add_argument("--aclstm", default=os.path.join(ROOT, "runs", "aclstm", "last.pt"))
+    ap.add_argument("--out", default=os.path.join(ROOT, "runs", "eval", "results.json"))
+    a = ap.parse_args(argv)
+    res = evaluate(SMALL if a.small else EvalConfig(), a.weights, a.aclstm)
+    os.makedirs(os.path.dirname(a.out), exist_ok=True)
+    res.pop("clips")
+    json.dump(res, open(a.out, "w"), indent=1, default=float)
+    print(f"wrote {a.out} in {res['wall_seconds']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
