@@ -5,7 +5,7 @@ paper's own numbers beside them, the field's current metrics, melody consistency
     python benchmarks/quality.py            # full mode (about 10 minutes on 2 cores)
     python benchmarks/quality.py --small    # the CI mode: 2 styles, few clips; writes to runs/eval/
 
-acLSTM needs its checkpoint (python training/aclstm.py --run-dir runs/aclstm); without it that row is absent.
+acLSTM: training/baselines/aclstm.pt (from python training/aclstm.py, model only); without it that row is absent.
 """
 import argparse
 import os
@@ -147,7 +147,7 @@ def report(res, paths, wall):
          "so FID is in units of the real data's spread. FID compares with the real training windows of the same style.",
          ""]
     if not res["has_aclstm"]:
-        L += ["acLSTM: no checkpoint found (runs/aclstm/last.pt), so its rows are absent.", ""]
+        L += ["acLSTM: no checkpoint found (training/baselines/aclstm.pt), so its rows are absent.", ""]
     rand_methods = ["real", "ours, control off", "aclstm", "noise"]
     L += ["## Random synthesis (paper, Table 2)", "", "Overall (mean over styles):", ""]
     cols = [lambda r: NAMES[r["method"]], lambda r: f(r.get("fid")), lambda r: f(r.get("div1")), lambda r: f(r.get("div2"))]
@@ -205,7 +205,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--small", action="store_true")
     ap.add_argument("--out-dir", help="where RESULTS.md and the PNGs go (default: benchmarks/, or runs/eval/ with --small)")
-    ap.add_argument("--aclstm", default=os.path.join(ROOT, "runs", "aclstm", "last.pt"))
+    ap.add_argument("--aclstm", default=os.path.join(ROOT, "training", "baselines", "aclstm.pt"))
     a = ap.parse_args(argv)
     out_dir = a.out_dir or (os.path.join(ROOT, "runs", "eval") if a.small else os.path.join(ROOT, "benchmarks"))
     os.makedirs(out_dir, exist_ok=True)

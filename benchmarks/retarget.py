@@ -1,6 +1,6 @@
-"""Retarget speed: 60 s of dance at 30 fps onto Blender's human metarig (with and without foot
-clean-up). Prints a table; asserts nothing. (Issue 6 asks for the generated Rigify rig, which the
-retarget does not support yet: its DEF bones are constraint-driven; see the README.)
+"""Retarget speed: 60 s of dance at 30 fps onto a Rigify rig generated from the human metarig (its
+FK controls, see bonemaps/rigify.json) and onto the metarig itself, with and without foot
+clean-up. Prints a table; asserts nothing.
 
     python benchmarks/retarget.py
 """
@@ -23,16 +23,17 @@ def main():
     ctx = bpy.context
     ctx.scene.render.fps = 30
     arm, acts = dance_scene.generate(ctx, dance_scene.GenerateParams(style="salsa", seconds=60.0, use_melody=False))
-    rig = rigs.build_metarig(ctx)
     rows = []
-    for clean in (False, True):
-        t0 = time.perf_counter()
-        retarget.retarget(ctx, arm, rig, clean_feet=clean, action=acts[0])
-        rows.append((clean, time.perf_counter() - t0))
-    print(f"| retarget 60 s at 30 fps onto the human metarig ({len(rig.data.bones)} bones) | seconds |")
-    print("|---|---|")
-    for clean, dt in rows:
-        print(f"| foot clean-up {'on' if clean else 'off'} | {dt:.3f} |")
+    for label, build in (("generated Rigify rig", rigs.build_rigify), ("human metarig", rigs.build_metarig)):
+        rig = build(ctx)
+        for clean in (False, True):
+            t0 = time.perf_counter()
+            retarget.retarget(ctx, arm, rig, clean_feet=clean, action=acts[0])
+            rows.append((f"{label} ({len(rig.data.bones)} bones)", clean, time.perf_counter() - t0))
+    print("| retarget 60 s at 30 fps onto | foot clean-up | seconds |")
+    print("|---|---|---|")
+    for label, clean, dt in rows:
+        print(f"| {label} | {'on' if clean else 'off'} | {dt:.3f} |")
 
 
 if __name__ == "__main__":

@@ -80,6 +80,19 @@ def build_metarig(context):
     return obj
 
 
+def build_rigify(context):
+    """Blender's human metarig generated into a Rigify rig (rigify_generate, ~10 s here)."""
+    meta = build_metarig(context)
+    context.view_layer.objects.active = meta
+    meta.select_set(True)
+    before = set(bpy.data.objects)
+    bpy.ops.pose.rigify_generate()       # rigify asserts the new rig becomes active: no context override
+    rig = next(o for o in bpy.data.objects if o not in before and o.type == "ARMATURE")
+    rig.name = "RigifyRig"
+    bpy.data.objects.remove(meta)         # only the generated rig remains as a target
+    return rig
+
+
 def import_bvh_rig(context):
     """The CMU salsa rig from ../shared/data through Blender's own BVH importer (None without the data)."""
     import gzip

@@ -8,7 +8,7 @@ import pytest
 
 import rigs
 
-RIGS = ["mixamo_T", "mixamo_A_euler", "metarig", "bvh_salsa"]
+RIGS = ["mixamo_T", "mixamo_A_euler", "metarig", "rigify", "bvh_salsa"]
 
 
 @pytest.fixture(scope="module")
@@ -33,6 +33,8 @@ def build(kind):
         return rigs.build_mixamo(ctx, "MixA", 45.0, rotation_mode="XYZ")
     if kind == "metarig":
         return rigs.build_metarig(ctx)
+    if kind == "rigify":
+        return rigs.build_rigify(ctx)
     rig = rigs.import_bvh_rig(ctx)
     if rig is None:
         pytest.skip("../shared/data is not on this machine (the BVH rig comes from it)")
@@ -108,6 +110,17 @@ def test_retarget_follows_the_dance(dance, kind):
           f"lowest foot point above floor {m_raw['lowest'] * 100:+.1f} cm -> {m_clean['lowest'] * 100:+.1f} cm "
           f"with clean-up; ankle speed in contact {m_raw['contact_speed']:.3f} -> {m_clean['contact_speed']:.3f} m/s")
     assert set(bpy.data.actions) - before_actions == {raw, clean}   # new actions, nothing replaced
+    if kind == "rigify":   # the generated rig's deform bones must move too, not just its controls
+        assert preset == "rigify"
+        bpy.context.scene.frame_set(int(json.loads(raw["dance_synth_retarget"])["start_frame"]) + 40)
+        d = np.array(rig.pose.bones["DEF-hand.L"].head) - np.array(rig.data.bones["DEF-hand.L"].head_local)
+        assert np.linalg.norm(d) > 0.05
+    if kind == "rigify":
+        # KNOWN GAP (issue #6): on the generated rig, feet 13.4 % and hands 7.6 % of leg length off
+        # (measured), and the foot clean-up does not hold the feet; its controls follow constraint-driven
+        # MCH bones that the transfer models only approximately. Bounded so it cannot get worse unnoticed.
+        assert m_raw["feet"] < 0.15 and m_raw["hands"] < 0.09
+        return
     assert m_raw["feet"] < 0.05
     # the metarig's arms are long for its legs; scaling by leg length leaves its hands 6.6 % off
     # (measured), above the 5 % target: a known gap, asserted so it cannot get worse unnoticed

@@ -20,23 +20,30 @@ RESULT_KEY = "dance_synth_retarget"
 
 
 def rig_description(rig_obj):
-    """The target's rest pose as a core TargetRig (bones parents-first, core frame)."""
+    """The target's rest pose as a core TargetRig (bones parents-first, core frame). A preset's
+    'parents' (bonemap.rig_extras) replace the hierarchy parent of constraint-driven controls."""
     bones = list(rig_obj.data.bones)
+    _, follows = bonemap.rig_extras([b.name for b in bones])
+    by_name = {b.name: b for b in bones}
+
+    def parent(b):
+        return by_name[follows[b.name]] if b.name in follows else b.parent
+
     order, seen = [], set()
 
     def visit(b):
         if b.name in seen:
             return
-        if b.parent is not None:
-            visit(b.parent)
         seen.add(b.name)
+        if parent(b) is not None:
+            visit(parent(b))
         order.append(b)
 
     for b in bones:
         visit(b)
     names = [b.name for b in order]
     idx = {n: i for i, n in enumerate(names)}
-    parents = np.array([idx[b.parent.name] if b.parent else -1 for b in order])
+    parents = np.array([idx[parent(b).name] if parent(b) else -1 for b in order])
     heads = bake.to_core(np.array([b.head_local for b in order]))
     tails = bake.to_core(np.array([b.tail_local for b in order]))
     C = bake.CORE_TO_BLENDER
@@ -114,6 +121,13 @@ def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clea
             e = _euler_keys(q, pb.rotation_mode)
             for k in range(3):
                 bake.write_fcurve(cbag, f'pose.bones["{bn}"].rotation_euler', k, frames, e[:, k], bn)
+    # rig switches the transfer relies on (Rigify: FK on, limbs follow the torso), keyed in the
+    # new action so the rig's own settings stay untouched
+    for bn, kv in bonemap.rig_extras(names)[0].items():
+        for prop, value in kv.items():
+            if prop in rig_obj.pose.bones[bn].keys():
+                bake.write_fcurve(cbag, f'pose.bones["{bn}"]["{prop}"]', 0, frames[[0, -1]],
+                                  np.full(2, value, np.float32), bn)
     # root translation: pose location is in the hips bone's rest frame (its parents stay at rest)
     hb = rig_obj.data.bones[mapping["Hips"]]
     head = np.array(hb.head_local)

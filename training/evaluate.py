@@ -547,7 +547,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--small", action="store_true", help="few styles and clips (CI)")
     ap.add_argument("--weights")
-    ap.add_argument("--aclstm", default=os.path.join(ROOT, "runs", "aclstm", "last.pt"))
+    ap.add_argument("--aclstm", default=os.path.join(ROOT, "training", "baselines", "aclstm.pt"))
     ap.add_argument("--out", default=os.path.join(ROOT, "runs", "eval", "results.json"))
     a = ap.parse_args(argv)
     res = evaluate(SMALL if a.small else EvalConfig(), a.weights, a.aclstm)

@@ -44,6 +44,14 @@ def load_map_file(path):
         raise InputError(f"{path}: unknown dance joints {bad[:5]}; valid: {', '.join(JOINT_NAMES)}")
     if not all(isinstance(v, str) for v in d["map"].values()):
         raise InputError(f"{path}: rig bone names must be strings")
+    props = d.setdefault("properties", {})
+    if not isinstance(props, dict) or not all(
+            isinstance(b, str) and isinstance(kv, dict) and all(isinstance(k, str) and isinstance(v, (int, float))
+                                                                 for k, v in kv.items()) for b, kv in props.items()):
+        raise InputError(f"{path}: 'properties' must map rig bone -> {{custom property: number}}")
+    parents = d.setdefault("parents", {})
+    if not isinstance(parents, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in parents.items()):
+        raise InputError(f"{path}: 'parents' must map rig bone -> the rig bone it follows")
     d.setdefault("name", os.path.splitext(os.path.basename(path))[0])
     return d
 
@@ -90,6 +98,21 @@ def fuzzy_map(bone_names):
                     used.add(hit)
                     break
     return out
+
+
+def rig_extras(bone_names, presets=None):
+    """What a preset knows about a rig beyond names, for every preset whose bones all exist in it:
+    custom properties the retarget keys (Rigify's IK/FK switch) and the bone each control follows
+    when constraints, not the hierarchy, move it. -> ({bone: {property: value}}, {bone: parent})"""
+    names = set(bone_names)
+    props, parents = {}, {}
+    for p in (presets or load_presets()).values():
+        pp, pa = p.get("properties") or {}, p.get("parents") or {}
+        if (pp or pa) and all(b in names for b in pp) and all(b in names and v in names for b, v in pa.items()):
+            for b, kv in pp.items():
+                props.setdefault(b, {}).update(kv)
+            parents.update(pa)
+    return props, parents
 
 
 def detect(bone_names, presets=None):
