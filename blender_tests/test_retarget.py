@@ -113,18 +113,16 @@ def test_retarget_follows_the_dance(dance, kind):
     if kind == "rigify":   # the generated rig's deform bones must move too, not just its controls
         assert preset == "rigify"
         bpy.context.scene.frame_set(int(json.loads(raw["dance_synth_retarget"])["start_frame"]) + 40)
-        d = np.array(rig.pose.bones["DEF-hand.L"].head) - np.array(rig.data.bones["DEF-hand.L"].head_local)
+        pb = rig.pose.bones
+        d = np.array(pb["DEF-hand.L"].head) - np.array(rig.data.bones["DEF-hand.L"].head_local)
         assert np.linalg.norm(d) > 0.05
-    if kind == "rigify":
-        # KNOWN GAP (issue #6): on the generated rig, feet 13.4 % and hands 7.6 % of leg length off
-        # (measured), and the foot clean-up does not hold the feet; its controls follow constraint-driven
-        # MCH bones that the transfer models only approximately. Bounded so it cannot get worse unnoticed.
-        assert m_raw["feet"] < 0.15 and m_raw["hands"] < 0.09
-        return
+        for ctl, deform in (("hand_fk.L", "DEF-hand.L"), ("foot_fk.R", "DEF-foot.R"), ("shin_fk.L", "DEF-shin.L")):
+            assert np.linalg.norm(np.array(pb[ctl].head) - np.array(pb[deform].head)) < 1e-3, ctl
     assert m_raw["feet"] < 0.05
-    # the metarig's arms are long for its legs; scaling by leg length leaves its hands 6.6 % off
-    # (measured), above the 5 % target: a known gap, asserted so it cannot get worse unnoticed
-    assert m_raw["hands"] < (0.07 if kind == "metarig" else 0.05)
+    # the metarig's arms are long for its legs (the generated Rigify rig has its proportions); scaling
+    # by leg length leaves their hands 6.6 % / 7.8 % off (measured), above the 5 % target: a known
+    # gap, asserted so it cannot get worse unnoticed
+    assert m_raw["hands"] < {"metarig": 0.07, "rigify": 0.085}.get(kind, 0.05)
     assert m_clean["lowest"] > -0.01                       # no sinking through the floor
     assert m_clean["contact_speed"] < m_raw["contact_speed"]
 
