@@ -97,7 +97,7 @@ def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clea
         _, mapping = bonemap.detect(names)
     bonemap.check(mapping, names)
     skel, rot, root, contacts, fps, start = bake.read_motion(dance_arm, action)
-    rig = rig_description(rig_obj)
+    rig = rig_description(rig_obj).subset(mapping.values())
     res = rt.retarget(skel, rot, root, rig, mapping, contacts=contacts, clean_feet=clean_feet)
     frames = (start + np.arange(rot.shape[0])).astype(np.float32)
     info = json.loads(action[bake.ACTION_KEY])

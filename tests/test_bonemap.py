@@ -28,3 +28,17 @@ def test_bad_extras_are_refused(tmp_path, bad):
     f.write_text(json.dumps(d))
     with pytest.raises(InputError, match="properties|parents"):
         bonemap.load_map_file(str(f))
+
+
+def test_target_rig_subset_keeps_ancestors_in_order():
+    import numpy as np
+    from dance_synth_addon.core.retarget import TargetRig
+    names = ["root", "a", "b", "c", "d"]
+    parents = np.array([-1, 0, 1, 0, 3])
+    heads = np.arange(15.0).reshape(5, 3)
+    rig = TargetRig(names, parents, heads, heads + 1, np.repeat(np.eye(3)[None], 5, 0))
+    sub = rig.subset(["b"])
+    assert sub.names == ["root", "a", "b"] and list(sub.parents) == [-1, 0, 1]
+    assert np.array_equal(sub.heads[2], heads[2])
+    sub = rig.subset(["d", "b"])
+    assert sub.names == names and list(sub.parents) == list(parents)

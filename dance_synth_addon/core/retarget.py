@@ -30,6 +30,20 @@ class TargetRig:
     def index(self, name):
         return self.names.index(name)
 
+    def subset(self, keep):
+        """The bones in `keep` and their ancestors only (parents first, as before): the retarget
+        needs no other bone, and a production rig has hundreds (Rigify: 706)."""
+        need = set()
+        for n in keep:
+            i = self.index(n)
+            while i >= 0 and i not in need:
+                need.add(i)
+                i = int(self.parents[i])
+        idx = sorted(need)
+        new = {o: k for k, o in enumerate(idx)}
+        parents = np.array([new[int(self.parents[o])] if self.parents[o] >= 0 else -1 for o in idx])
+        return TargetRig([self.names[o] for o in idx], parents, self.heads[idx], self.tails[idx], self.rest[idx])
+
     def rest_relative_skeleton(self):
         """The rig as a core Skeleton whose local rotations are rotations relative to the rest pose
         (offsets = rest head differences), so core's fk/IK apply to it unchanged."""
