@@ -67,7 +67,8 @@ def run(argv, log=print):
         elif not use_melody:
             scene.frame_end = scene.frame_start + int(round(20.0 * dance_scene.scene_fps(scene))) - 1
         p = dance_scene.GenerateParams(style=args.style, seed=args.seed, takes=args.takes,
-                                       temperature=args.temperature, seconds=args.seconds or 0.0,
+                                       temperature=args.temperature, control_gain=args.melody_follow,
+                                       seconds=args.seconds or 0.0,
                                        foot_lock=not args.no_foot_lock, use_melody=use_melody)
         rig = None
         if args.rig:  # checked before generating: a typo should not cost a generation

@@ -76,6 +76,7 @@ class GenerateParams:
     seed: int = 0
     takes: int = 1
     temperature: float = 1.0
+    control_gain: float = None    # melody follow strength (synth.ControlLoop); None = synth.CONTROL_GAIN
     seconds: float = 0.0          # 0: the scene's frame range
     foot_lock: bool = True
     use_melody: bool = True       # False: random dance
@@ -102,7 +103,7 @@ def generation_steps(context, p, armature=None, seed_motion=None):
         n = int(round(seconds * model.fps))
         line = melody_curve.sample(scene, n, model.fps, start)    # raises MelodyError on an empty curve
     motions = yield from synth.generate_steps(p.style, seconds, p.seed, p.takes, p.temperature, line,
-                                              seed_motion, p.foot_lock, model)
+                                              seed_motion, p.foot_lock, model, control_gain=p.control_gain)
     arm = armature if armature is not None and bake.skeleton_of(armature) is not None else None
     if arm is None:
         arm = bake.create_armature(context, model.skel, name="DanceRig")
@@ -150,7 +151,8 @@ def continue_take(context, arm_obj, p, extra_seconds):
     line = None
     if p.use_melody:
         line = melody_curve.sample(context.scene, int(round(total * model.fps)), model.fps, cont_start)
-    m = synth.generate(q.style, total, q.seed, 1, q.temperature, line, seed, q.foot_lock, model)[0]
+    m = synth.generate(q.style, total, q.seed, 1, q.temperature, line, seed, q.foot_lock, model,
+                       control_gain=q.control_gain)[0]
     # place the continuation where the seed frames were: heading and position of the old take
     from .core import quat as Q
     h_old = Q.yaw(rot_m[-model.seed_frames, 0])

@@ -3,6 +3,8 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
                        PointerProperty, StringProperty)
 
+from .core.synth import CONTROL_GAIN
+
 _style_items = []   # Blender needs the enum item list kept alive
 _take_items = []
 
@@ -57,6 +59,9 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
     takes: IntProperty(name="Takes", default=1, min=1, max=16)
     temperature: FloatProperty(name="Temperature", default=1.0, min=0.0, max=3.0,
                                description="Sampling temperature: 0 follows the mean, higher is wilder")
+    melody_follow: FloatProperty(name="Melody Follow", default=CONTROL_GAIN, min=0.0, max=8.0,
+                                 description="How hard the dance is pushed toward the melody line's level "
+                                             "(0: the paper's trend-only control, looser and closer to the data)")
     seconds: FloatProperty(name="Length (s)", default=0.0, min=0.0, max=1800.0,
                            description="0: the song's length / the scene's frame range")
     foot_lock: BoolProperty(name="Foot lock", default=True, description="Pin feet while in contact")

@@ -73,6 +73,7 @@ class DANCE_SYNTH_PT_dance(_DancePanel, bpy.types.Panel):
         col.prop(s, "seed")
         col.prop(s, "takes")
         col.prop(s, "temperature")
+        col.prop(s, "melody_follow")
         col.prop(s, "seconds")
         col.prop(s, "foot_lock")
 

@@ -187,3 +187,17 @@ def test_cli_generate_and_styles(tmp_path, tiny_weights_path):
     r = subprocess.run([sys.executable, "-m", "dance_synth_addon.core", "styles", "--weights", tiny_weights_path],
                        env=env, capture_output=True, text=True)
     assert r.stdout.split() == ["waltz", "salsa"]
+
+
+def test_cli_melody_follow_reaches_the_model(tmp_path, tiny_weights_path):
+    env = dict(os.environ, PYTHONPATH=ROOT)
+    outs = []
+    for gain in ("0", "4"):
+        out = tmp_path / f"g{gain}.bvh"
+        r = subprocess.run([sys.executable, "-m", "dance_synth_addon.core", "generate", "--midi",
+                            os.path.join(ROOT, "examples", "example_song.mid"), "--style", "salsa", "--seconds", "3",
+                            "--melody-follow", gain, "--out", str(out), "--weights", tiny_weights_path],
+                           env=env, capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        outs.append(out.read_text())
+    assert outs[0] != outs[1]

@@ -25,6 +25,8 @@ def add_generate_args(p):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--takes", type=int, default=1)
     p.add_argument("--temperature", type=float, default=1.0)
+    p.add_argument("--melody-follow", type=float, default=None,
+                   help="melody control feedback gain (default 4; 0 = the paper's open-loop trend signal)")
     p.add_argument("--no-foot-lock", action="store_true")
     p.add_argument("--weights", help="a weights file (default: the bundled one)")
 
@@ -53,7 +55,7 @@ def run_generate(args, log=print):
         n = int(round(seconds * model.fps))
         line = line[:n] if len(line) >= n else np.concatenate([line, np.full(n - len(line), line[-1])])
     takes = synth.generate(args.style, seconds, seed=args.seed, takes=args.takes, temperature=args.temperature,
-                           melody=line, foot_lock=not args.no_foot_lock, model=model)
+                           control_gain=args.melody_follow, melody=line, foot_lock=not args.no_foot_lock, model=model)
     return model, takes
 
 
