@@ -63,6 +63,17 @@ def real_rhythm(res):
             float(np.mean([r["bas"] for r in rr])) if rr else None, len(rr))
 
 
+def _save(plt, fig, axes, xlabel, out_dir, name):
+    """Legend on the first row, x label on the last, write the PNG -> its path."""
+    axes[0, 0].legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel(xlabel)
+    fig.tight_layout()
+    path = os.path.join(out_dir, name)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def plots(res, clips, out_dir, skel, fps, S):
     import matplotlib
     matplotlib.use("Agg")
@@ -82,12 +93,7 @@ def plots(res, clips, out_dir, skel, fps, S):
                 ax.axvline(b, color="0.7", lw=0.5)
             ax.set_title(f"{c.style}, seed group {c.seed_group}: r = {r:.2f}", fontsize=9)
             ax.set_ylabel("m/s")
-        axes[0, 0].legend(fontsize=7, loc="upper right")
-        axes[-1, 0].set_xlabel("seconds (grey lines: music beats)")
-        fig.tight_layout()
-        paths["melody"] = os.path.join(out_dir, "quality_melody.png")
-        fig.savefig(paths["melody"], dpi=90)
-        plt.close(fig)
+        paths["melody"] = _save(plt, fig, axes, "seconds (grey lines: music beats)", out_dir, "quality_melody.png")
     from dance_synth_addon.core import features
     sel = [next((c for c in clips if c.method == m and c.mode == "random"), None) for m in ("real", "ours, control off", "aclstm")]
     sel = [c for c in sel if c is not None]
@@ -102,12 +108,7 @@ def plots(res, clips, out_dir, skel, fps, S):
                 ax.fill_between(t, 0, con[:, k] * 0.05, alpha=0.3, step="mid")
             ax.set_title(f"{NAMES[c.method]} ({c.style}): foot height and contacts (shaded)", fontsize=9)
             ax.set_ylabel("m")
-        axes[0, 0].legend(fontsize=7, loc="upper right")
-        axes[-1, 0].set_xlabel("seconds")
-        fig.tight_layout()
-        paths["contacts"] = os.path.join(out_dir, "quality_contacts.png")
-        fig.savefig(paths["contacts"], dpi=90)
-        plt.close(fig)
+        paths["contacts"] = _save(plt, fig, axes, "seconds", out_dir, "quality_contacts.png")
     strip = [next((c for c in clips if c.method == m and c.mode == md), None)
              for m, md in (("real", "random"), ("ours", "music"), ("ours, control off", "random"), ("aclstm", "random"))]
     strip = [c for c in strip if c is not None]

@@ -169,11 +169,7 @@ def main(argv=None):
     D = train[0]["x"].shape[1]
     model = ACLSTM(cfg, D, len(cfg.styles))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    history, start = [], 0
-    if resume:
-        model.load_state_dict(resume["model"])
-        opt.load_state_dict(resume["optimizer"])
-        history, start = resume["history"], resume["epoch"]
+    history, start = tc_train.restore(resume, model, opt)
     log(f"acLSTM {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M parameters, {len(train)} training sequences")
     t0, before = time.time(), (resume or {}).get("wall_seconds", 0.0)
     L = cfg.seq_len

@@ -44,6 +44,15 @@ def prepare(seqs, cfg, stats=None):
     return stats
 
 
+def restore(resume, model, opt):
+    """Load a checkpoint dict (or None) into model and optimizer -> (history, epochs done)."""
+    if not resume:
+        return [], 0
+    model.load_state_dict(resume["model"])
+    opt.load_state_dict(resume["optimizer"])
+    return resume["history"], resume["epoch"]
+
+
 def make_windows(seqs, L, rng, random_offset=True):
     """(seq index, start) windows of L+1 frames covering every sequence once (short ones padded)."""
     out = []
@@ -190,11 +199,7 @@ def main(argv=None):
     D = train[0]["x"].shape[1]
     model = TCLSTM(cfg, D, len(cfg.styles))
     opt = torch.optim.RMSprop(model.parameters(), lr=cfg.lr)
-    history, start_epoch = [], 0
-    if resume:
-        model.load_state_dict(resume["model"])
-        opt.load_state_dict(resume["optimizer"])
-        history, start_epoch = resume["history"], resume["epoch"]
+    history, start_epoch = restore(resume, model, opt)
     # the last block's residual 1x1 conv feeds nothing (only skips are summed): tell DDP
     net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if ddp else model
     n_params = sum(p.numel() for p in model.parameters())
