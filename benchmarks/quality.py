@@ -51,7 +51,8 @@ def pick(res, mode, methods, style=None):
     by = {(r["method"], r["mode"]): r for r in src if "fid" in r or r["method"] == "real"}
     out = []
     for m in methods:
-        r = by.get((m, mode)) or (by.get((m, "random")) if m in ("real", "noise") else None)
+        # real and noise have one set of windows: their FID/Div rows are the random-mode ones
+        r = by.get((m, "random")) if m in ("real", "noise") else by.get((m, mode))
         if r is not None:
             out.append(r)
     return out
@@ -150,7 +151,7 @@ def report(res, paths, wall):
     if not res["has_aclstm"]:
         L += ["acLSTM: no checkpoint found (training/baselines/aclstm.pt), so its rows are absent.", ""]
     rand_methods = ["real", "ours, control off", "aclstm", "noise"]
-    L += ["## Random synthesis (paper, Table 2)", "", "Overall (mean over styles):", ""]
+    L += ["## Random synthesis (paper, Table 2)", "", "All styles pooled (generated clips of every style vs the real windows of every style):", ""]
     cols = [lambda r: NAMES[r["method"]], lambda r: f(r.get("fid")), lambda r: f(r.get("div1")), lambda r: f(r.get("div2"))]
     L += table(pick(res, "random", rand_methods), cols, ["method", "FID (lower better)", "Div-I", "Div-II"])
     L += ["", "Per style (FID / Div-I / Div-II):", ""]

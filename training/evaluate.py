@@ -170,6 +170,8 @@ def frechet(a, b):
     """Frechet distance between Gaussians fitted to rows of a and b."""
     from scipy import linalg
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if len(a) < 2 or len(b) < 2:
+        return float("nan")   # no covariance from one clip
     mu1, mu2 = a.mean(0), b.mean(0)
     s1, s2 = np.atleast_2d(np.cov(a, rowvar=False)), np.atleast_2d(np.cov(b, rowvar=False))
     covmean = linalg.sqrtm(s1 @ s2).real   # few clips per style: singular covariances are expected
@@ -421,6 +423,9 @@ def evaluate(cfg, weights=None, aclstm_ckpt=None, data_dir=data_mod.DATA_DIR, lo
     ref_k = {s: np.array([kinetic_features(p, fps) for p in v]) for s, v in ref_pos.items() if v}
     ref_g = {s: np.array([geometric_features(skel, p) for p in v]) for s, v in ref_pos.items() if v}
     allk, allg = np.concatenate(list(ref_k.values())), np.concatenate(list(ref_g.values()))
+    # "all": every style pooled, against every style's reference windows (more clips, steadier FID)
+    ref_emb["all"] = np.concatenate([ref_emb[st] for st in cfg.styles if st in ref_emb])
+    ref_k["all"], ref_g["all"] = allk, allg
     nk = (allk.mean(0), allk.std(0) + 1e-9)
     ng = (allg.mean(0), allg.std(0) + 1e-9)
 
@@ -432,6 +437,7 @@ def evaluate(cfg, weights=None, aclstm_ckpt=None, data_dir=data_mod.DATA_DIR, lo
     groups = {}
     for c in clips + real_val:
         groups.setdefault((c.method, c.mode, c.style), []).append(c)
+        groups.setdefault((c.method, c.mode, "all"), []).append(c)
     for (method, mode, style), cs in sorted(groups.items()):
         if style not in ref_emb:
             continue
@@ -441,8 +447,8 @@ def evaluate(cfg, weights=None, aclstm_ckpt=None, data_dir=data_mod.DATA_DIR, lo
         geo = (np.array([geometric_features(skel, p) for _, p in fs]) - ng[0]) / ng[1]
         rk = (ref_k[style] - nk[0]) / nk[1]
         rg = (ref_g[style] - ng[0]) / ng[1]
-        seedg = [c.seed_group for c in cs]
-        seed_mel = [f"{c.seed_group}/{c.melody_id}" for c in cs]
+        seedg = [f"{c.style}/{c.seed_group}" for c in cs]
+        seed_mel = [f"{c.style}/{c.seed_group}/{c.melody_id}" for c in cs]
         row = {"method": method, "mode": mode, "style": style, "n": len(cs),
                "fid": frechet(emb, ref_emb[style]), "div1": mean_pairwise(emb, seedg, same=False),
                "fid_k": frechet(kin, rk), "fid_g": frechet(geo, rg),
@@ -528,18 +534,13 @@ def _real_rhythm_rows(skel, val, songs, fps, data_dir):
 
 
 def _overall(rows):
-    out = {}
-    for r in rows:
-        key = (r["method"], r["mode"])
-        out.setdefault(key, []).append(r)
-    res = []
-    for (method, mode), rs in out.items():
-        agg = {"method": method, "mode": mode, "n": int(sum(r["n"] for r in rs))}
-        for k in ("fid", "div1", "div2", "div3", "hit_rate", "bas", "fid_k", "fid_g", "div_k", "div_g", "pfc", "skate", "melody_r"):
-            v = [r[k] for r in rs if k in r and np.isfinite(r[k])]
-            if v:
-                agg[k] = float(np.mean(v))
-        res.append(agg)
+    """The pooled ("all" styles) rows, plus the real dances' rhythm scores averaged over dances."""
+    res = [r for r in rows if r["style"] == "all"]
+    rr = [r for r in rows if r["method"] == "real" and r["mode"] == "music"]
+    if rr:
+        res.append({"method": "real", "mode": "music", "style": "all", "n": len(rr),
+                    "hit_rate": float(np.nanmean([r["hit_rate"] for r in rr])),
+                    "bas": float(np.nanmean([r["bas"] for r in rr]))})
     return res
 
 
