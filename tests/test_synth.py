@@ -201,3 +201,16 @@ def test_cli_melody_follow_reaches_the_model(tmp_path, tiny_weights_path):
         assert r.returncode == 0, r.stderr
         outs.append(out.read_text())
     assert outs[0] != outs[1]
+
+
+def test_smooth_noise_is_unit_variance_and_order_two_is_smoother():
+    def run(order, rho, n=3000):
+        noise = synth.SmoothNoise([np.random.default_rng([5, k]) for k in range(2)], 64, rho, order)
+        return np.stack([noise.next() for _ in range(n)])           # (n, 2, 64)
+    for order in (1, 2):
+        e = run(order, 0.9)
+        assert abs(e.var() - 1.0) < 0.1, (order, e.var())
+    acc = {o: np.diff(run(o, 0.9), 2, axis=0).var() for o in (1, 2)}
+    assert acc[2] < 0.25 * acc[1], acc
+    with pytest.raises(InputError, match="order"):
+        synth.SmoothNoise([np.random.default_rng(0)], 4, 0.9, 3)
