@@ -96,7 +96,8 @@ def plots(res, clips, out_dir, skel, fps, S):
             ax.set_ylabel("m/s")
         paths["melody"] = _save(plt, fig, axes, "seconds (grey lines: music beats)", out_dir, "quality_melody.png")
     from dance_synth_addon.core import features
-    sel = [next((c for c in clips if c.method == m and c.mode == "random"), None) for m in ("real", "ours, control off", "aclstm")]
+    sel = [next((c for c in clips if c.method == m and c.mode == "random" and c.style == clips[0].style), None)
+           for m in ("real", "ours, control off", "aclstm")]
     sel = [c for c in sel if c is not None]
     if sel:
         fig, axes = plt.subplots(len(sel), 1, figsize=(9, 1.9 * len(sel)), squeeze=False)
@@ -110,7 +111,8 @@ def plots(res, clips, out_dir, skel, fps, S):
             ax.set_title(f"{NAMES[c.method]} ({c.style}): foot height and contacts (shaded)", fontsize=9)
             ax.set_ylabel("m")
         paths["contacts"] = _save(plt, fig, axes, "seconds", out_dir, "quality_contacts.png")
-    strip = [next((c for c in clips if c.method == m and c.mode == md), None)
+    style0 = next((c.style for c in clips if c.method == "ours"), None)   # one style down the strip
+    strip = [next((c for c in clips if c.method == m and c.mode == md and c.style == style0), None)
              for m, md in (("real", "random"), ("ours", "music"), ("ours, control off", "random"), ("aclstm", "random"))]
     strip = [c for c in strip if c is not None]
     if strip:
@@ -197,6 +199,26 @@ def report(res, paths, wall):
             lambda r: f(r.get("div_g")), lambda r: f(bas if r["method"] == "real" else r.get("bas")),
             lambda r: f(r.get("pfc")), lambda r: f(r.get("skate"))]
     L += table(modern, cols, ["method", "FID_k", "FID_g", "Div_k", "Div_g", "BAS", "PFC", "foot skating (m/s)"])
+    mc = res.get("melody_consistency") or []
+    if mc:
+        from dance_synth_addon.core import synth
+        L += ["", "## Melody consistency (beyond the paper)", "",
+              f"Pearson r between the requested and the produced dance melody line, {cfg['seconds']:g} s, {cfg['takes']} takes, "
+              f"after the seed frames; 'default' is the shipped closed loop (gain {synth.CONTROL_GAIN:g}), "
+              "gain 0 the paper's open-loop trend signal. Mean over styles (and curves of the kind):", "",
+              "| curve kind | curves x styles | r, default | r, gain 0 |", "|---|---|---|---|"]
+        for kind in ("drawn", "music", "data"):
+            sel = [x["r"] for x in mc if x["kind"] == kind]
+            if sel:
+                L.append(f"| {kind} | {len(sel)} | {np.nanmean([x['default'] for x in sel]):.2f} | "
+                         f"{np.nanmean([x['gain 0'] for x in sel]):.2f} |")
+        L += ["", "Per style, default gain (drawn / music / data):", "", "| style | drawn | music | data |", "|---|---|---|---|"]
+        for st in cfg["styles"]:
+            cells = []
+            for kind in ("drawn", "music", "data"):
+                v = [x["r"]["default"] for x in mc if x["kind"] == kind and x["style"] == st]
+                cells.append(f"{np.nanmean(v):.2f}" if v else "-")
+            L.append(f"| {st} | " + " | ".join(cells) + " |")
     L += ["", "## Plots", ""]
     for k, p in paths.items():
         L.append(f"![{k}]({os.path.basename(p)})")

@@ -476,9 +476,10 @@ def evaluate(cfg, weights=None, aclstm_ckpt=None, data_dir=data_mod.DATA_DIR, lo
             row.update(hit_rate=float(np.nanmean(hr)), bas=float(np.nanmean(bas)), melody_r=float(np.mean(mr)) if mr else float("nan"))
         rows.append(row)
     rows += _real_rhythm_rows(skel, val, songs, fps, data_dir)
+    consistency = melody_consistency(cfg, model, seqs, songs)
     overall = _overall(rows)
     return {"config": dataclasses.asdict(cfg), "classifier_accuracy": acc, "val_windows": len(val_windows),
-            "rows": rows, "overall": overall, "wall_seconds": time.time() - t0,
+            "rows": rows, "overall": overall, "melody_consistency": consistency, "wall_seconds": time.time() - t0,
             "songs": [s[0] for s in songs], "has_aclstm": ac is not None,
             "clips": clips + real_val}
 
@@ -496,6 +497,29 @@ def noise_clips(skel, cfg, W, fps):
             x = features.encode(skel, rot, root, fps)[1:]
             out.append(Clip("noise", "random", style, g, -1, x, _pos_of(skel, x)))
     return out
+
+
+def melody_consistency(cfg, model, seqs, songs, gains=(None, 0.0)):
+    """Pearson r of requested vs produced melody line for drawn shapes, music and held-out dances'
+    own lines, per style, at the default control gain and open loop (gain 0).
+    -> [{"kind", "curve", "style", "r": {gain label: mean r over takes}}]"""
+    from dance_synth_addon.core import melody as M
+    fps, T = model.fps, int(round(cfg.seconds * model.fps))
+    curves = [("drawn", "ramp", np.linspace(0, 1, T)), ("drawn", "pulses", M.preset_curve("PULSES", T, fps, 60.0)),
+              ("drawn", "steps", (np.floor(np.arange(T) / fps / 2.5) % 2).astype(float))]
+    curves += [("music", name, line[:T]) for name, line, _ in songs if len(line) >= T]
+    rows = []
+    for style in cfg.styles:
+        own = [("data", d["name"], d["melody"][:T].astype(np.float64)) for d in seqs
+               if d["style"] == style and d["valid"] and not d["mirrored"] and len(d["melody"]) >= T]
+        for kind, name, curve in curves + own[:2]:
+            r = {}
+            for g in gains:
+                ms = synth.generate(style, cfg.seconds, seed=cfg.seed + 7, takes=cfg.takes, melody=curve, model=model,
+                                    control_gain=g)
+                r["default" if g is None else f"gain {g:g}"] = float(np.mean([m.info.get("melody_r", np.nan) for m in ms]))
+            rows.append({"kind": kind, "curve": name, "style": style, "r": r})
+    return rows
 
 
 def _pos_of(skel, feats):
