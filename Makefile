@@ -39,6 +39,9 @@ addon: $(VENV)/.runtime
 benchmarks: $(VENV)/.train
 	$(PY) benchmarks/inference.py
 	$(PY) benchmarks/bake.py
+	$(PY) benchmarks/retarget.py
+	$(PY) benchmarks/control.py
+	$(PY) benchmarks/quality.py     # needs ../shared/data; writes benchmarks/RESULTS.md
 
 clean:
 	rm -rf $(OUT) dist .pytest_cache
