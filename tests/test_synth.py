@@ -56,13 +56,13 @@ def test_melody_speed_index_gives_the_raw_melody_line():
 def test_control_loop_gain_zero_is_the_open_loop_trend(tiny_model):
     from dance_synth_addon.core import melody
     target = np.sin(np.linspace(0, 6, 90)) + 3.0
-    loop = synth.ControlLoop(tiny_model, target, 2, 0.0)
+    loop = synth.ControlLoop(tiny_model, target, 0.0)
     zero = [np.zeros((2, c.shape[1]), np.float32) for c in loop.w]
     out = loop.add(zero, 40, np.zeros((2, tiny_model.D), np.float32))
     want = (melody.control_signal(target, tiny_model.fps)[40] / tiny_model.control_scale) @ loop.w[0]
     assert np.allclose(out[0], want[None], atol=1e-5)
     with pytest.raises(InputError, match="gain"):
-        synth.ControlLoop(tiny_model, target, 1, -1.0)
+        synth.ControlLoop(tiny_model, target, -1.0)
 
 
 def test_closed_loop_control_follows_the_requested_line():

@@ -174,6 +174,8 @@ class SmoothNoise:
             self.s1 = self.rho * self.s1 + self._white()
             self.s2 = self.rho * self.s2 + self.s1
         return self.current()
+
+
 CONTROL_GAIN = 4.0        # feedback gain of the melody control (see ControlLoop); 0 = open loop
 LEVEL_TAU_S = 0.1         # time constant of the running estimate of the dance's own melody level
 
@@ -190,7 +192,7 @@ class ControlLoop:
     measures the effect (Pearson r of requested vs produced melody line).
     """
 
-    def __init__(self, model, target, takes, gain):
+    def __init__(self, model, target, gain):
         if not np.isfinite(gain) or gain < 0:
             raise InputError(f"control gain must be >= 0, got {gain}")
         self.trend = melody_mod.control_signal(target, model.fps)            # (T, P)
@@ -276,7 +278,7 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
     # frame, closed-loop (see ControlLoop)
     on = 1.0 if melody is not None else 0.0
     target = requested_line(model, style, melody, T) if melody is not None else None
-    loop = ControlLoop(model, target, K, CONTROL_GAIN if control_gain is None else control_gain) \
+    loop = ControlLoop(model, target, CONTROL_GAIN if control_gain is None else control_gain) \
         if target is not None else None
     onehot = np.zeros(len(model.styles))
     onehot[si] = 1.0
