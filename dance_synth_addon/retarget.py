@@ -12,6 +12,7 @@ from mathutils import Quaternion
 
 from . import bake
 from .ops import Guarded
+from .ui import _DancePanel
 from .core import bonemap
 from .core import retarget as rt
 from .core.errors import InputError
@@ -19,11 +20,13 @@ from .core.errors import InputError
 RESULT_KEY = "dance_synth_retarget"
 
 
-def rig_description(rig_obj):
+def rig_description(rig_obj, follows=None):
     """The target's rest pose as a core TargetRig (bones parents-first, core frame). A preset's
-    'parents' (bonemap.rig_extras) replace the hierarchy parent of constraint-driven controls."""
+    'parents' (bonemap.rig_extras; pass them as `follows` if already known) replace the hierarchy
+    parent of constraint-driven controls."""
     bones = list(rig_obj.data.bones)
-    _, follows = bonemap.rig_extras([b.name for b in bones])
+    if follows is None:
+        _, follows = bonemap.rig_extras([b.name for b in bones])
     by_name = {b.name: b for b in bones}
 
     def parent(b):
@@ -97,7 +100,8 @@ def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clea
         _, mapping = bonemap.detect(names)
     bonemap.check(mapping, names)
     skel, rot, root, contacts, fps, start = bake.read_motion(dance_arm, action)
-    rig = rig_description(rig_obj).subset(mapping.values())
+    switches, follows = bonemap.rig_extras(names)     # once, for the transfer and the keyed switches
+    rig = rig_description(rig_obj, follows).subset(mapping.values())
     res = rt.retarget(skel, rot, root, rig, mapping, contacts=contacts, clean_feet=clean_feet)
     frames = (start + np.arange(rot.shape[0])).astype(np.float32)
     info = json.loads(action[bake.ACTION_KEY])
@@ -123,7 +127,7 @@ def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clea
                 bake.write_fcurve(cbag, f'pose.bones["{bn}"].rotation_euler', k, frames, e[:, k], bn)
     # rig switches the transfer relies on (Rigify: FK on, limbs follow the torso), keyed in the
     # new action so the rig's own settings stay untouched
-    for bn, kv in bonemap.rig_extras(names)[0].items():
+    for bn, kv in switches.items():
         for prop, value in kv.items():
             if prop in rig_obj.pose.bones[bn].keys():
                 bake.write_fcurve(cbag, f'pose.bones["{bn}"]["{prop}"]', 0, frames[[0, -1]],
@@ -186,22 +190,17 @@ class DANCE_SYNTH_OT_bone_map_detect(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class DANCE_SYNTH_OT_bone_map_save(bpy.types.Operator, ExportHelper):
+class DANCE_SYNTH_OT_bone_map_save(Guarded, bpy.types.Operator, ExportHelper):
     """Save the bone map as a JSON file"""
     bl_idname = "dance_synth.bone_map_save"
     bl_label = "Save Bone Map"
     filename_ext = ".json"
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
 
-    def execute(self, context):
+    def run(self, context):
         s = context.scene.dance_synth
-        try:
-            bonemap.save_map_file(self.filepath, os.path.splitext(os.path.basename(self.filepath))[0],
-                                  {it.source: it.target for it in s.bone_map})
-        except OSError as e:
-            self.report({"ERROR"}, f"{self.filepath}: {e.strerror}")
-            return {"CANCELLED"}
-        return {"FINISHED"}
+        bonemap.save_map_file(self.filepath, os.path.splitext(os.path.basename(self.filepath))[0],
+                              {it.source: it.target for it in s.bone_map})
 
 
 class DANCE_SYNTH_OT_bone_map_load(Guarded, bpy.types.Operator, ImportHelper):
@@ -231,10 +230,7 @@ class DANCE_SYNTH_OT_retarget(Guarded, bpy.types.Operator):
         return f"Retargeted onto {s.target_rig.name}: {act.name}"
 
 
-class DANCE_SYNTH_PT_retarget(bpy.types.Panel):
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Dance"
+class DANCE_SYNTH_PT_retarget(_DancePanel, bpy.types.Panel):
     bl_label = "Retarget"
     bl_idname = "DANCE_SYNTH_PT_retarget"
     bl_options = {"DEFAULT_CLOSED"}

@@ -42,3 +42,8 @@ def test_target_rig_subset_keeps_ancestors_in_order():
     assert np.array_equal(sub.heads[2], heads[2])
     sub = rig.subset(["d", "b"])
     assert sub.names == names and list(sub.parents) == list(parents)
+
+
+def test_save_map_file_unwritable_path_is_a_clear_error(tmp_path):
+    with pytest.raises(InputError, match="no_such_dir"):
+        bonemap.save_map_file(str(tmp_path / "no_such_dir" / "m.json"), "m", {"Hips": "hips"})

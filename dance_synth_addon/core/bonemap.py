@@ -57,8 +57,11 @@ def load_map_file(path):
 
 
 def save_map_file(path, name, mapping):
-    with open(path, "w", encoding="utf-8") as f:
-        json.dump({"name": name, "map": {k: v for k, v in mapping.items() if v}}, f, indent=1)
+    try:
+        with open(path, "w", encoding="utf-8") as f:
+            json.dump({"name": name, "map": {k: v for k, v in mapping.items() if v}}, f, indent=1)
+    except OSError as e:
+        raise InputError(f"{path}: {e.strerror}") from None
 
 
 def _split_side(name):
