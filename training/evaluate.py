@@ -299,30 +299,41 @@ def windows(seq_feats, W, step):
 
 
 def load_songs(seqs, data_dir, fps):
-    """Validation songs with audio + the example song: [(name, music melody line, beat times s)]."""
+    """Validation songs with audio + the example song, each decoded once.
+    -> ([(name, music melody line, beat times s)], {Tang song id: beat times s})"""
     import librosa
-    out = []
-    seen = set()
-    paths = []
+    paths, by_song = [], {}
     for d in seqs:
-        if d["valid"] and d["source"] == "tang2018" and d["song"] not in seen:
-            for folder in sorted(os.listdir(os.path.join(data_dir, "tang2018"))):
-                cfgp = os.path.join(data_dir, "tang2018", folder, "config.json")
-                mp3 = os.path.join(data_dir, "tang2018", folder, "audio.mp3")
-                if os.path.exists(mp3) and os.path.exists(cfgp):
-                    c = json.load(open(cfgp))
-                    if f"{c['start_position']}-{c['end_position']}" == d["song"]:
-                        paths.append((folder, mp3, c["start_position"] / 25.0))
-                        seen.add(d["song"])
-                        break
-    paths.append(("example_song", os.path.join(ROOT, "examples", "example_song.wav"), 0.0))
-    for name, p, start in paths:
+        if d["valid"] and d["source"] == "tang2018" and d["song"] not in by_song:
+            found = _tang_song_audio(data_dir, d["song"])
+            if found is not None:
+                paths.append(found + (d["song"],))
+                by_song[d["song"]] = None
+    paths.append(("example_song", os.path.join(ROOT, "examples", "example_song.wav"), 0.0, None))
+    out = []
+    for name, p, start, song in paths:
         y, sr = librosa.load(p, sr=22050, mono=True)
         y = y[int(start * sr):]
         line = melody.music_melody_line(y, sr, fps)
         _, beats = librosa.beat.beat_track(y=y, sr=sr, units="time")
         out.append((name, line, np.asarray(beats)))
-    return out
+        if song is not None:
+            by_song[song] = np.asarray(beats)
+    return out, by_song
+
+
+def _tang_song_audio(data_dir, song):
+    """The first Tang folder whose audio is `song` ("start-end" on the audio timeline)
+    -> (folder, mp3 path, dance start in seconds) or None."""
+    root = os.path.join(data_dir, "tang2018")
+    for folder in sorted(os.listdir(root)):
+        cfgp, mp3 = os.path.join(root, folder, "config.json"), os.path.join(root, folder, "audio.mp3")
+        if os.path.exists(mp3) and os.path.exists(cfgp):
+            with open(cfgp) as f:
+                c = json.load(f)
+            if f"{c['start_position']}-{c['end_position']}" == song:
+                return folder, mp3, c["start_position"] / 25.0
+    return None
 
 
 def make_clips(cfg, model, ac, seqs, songs, skel, log=print):
@@ -405,7 +416,7 @@ def evaluate(cfg, weights=None, aclstm_ckpt=None, data_dir=data_mod.DATA_DIR, lo
     if aclstm_ckpt and os.path.exists(aclstm_ckpt):
         from training import aclstm
         ac = aclstm.load(aclstm_ckpt)
-    songs = load_songs(seqs, data_dir, fps)
+    songs, beats_by_song = load_songs(seqs, data_dir, fps)
     clips = make_clips(cfg, model, ac, seqs, songs, skel, log)
     # real references: training windows (the distribution) and validation windows (a real "method")
     ref = {s: [w for d in train if d["style"] == s and not d["mirrored"] for w in windows(d["features"], W, W)]
@@ -475,7 +486,7 @@ def evaluate(cfg, weights=None, aclstm_ckpt=None, data_dir=data_mod.DATA_DIR, lo
                     mr.append(np.corrcoef(c.requested[S:], line)[0, 1])
             row.update(hit_rate=float(np.nanmean(hr)), bas=float(np.nanmean(bas)), melody_r=float(np.mean(mr)) if mr else float("nan"))
         rows.append(row)
-    rows += _real_rhythm_rows(skel, val, songs, fps, data_dir)
+    rows += _real_rhythm_rows(skel, val, beats_by_song, fps)
     consistency = melody_consistency(cfg, model, seqs, songs)
     overall = _overall(rows)
     return {"config": dataclasses.asdict(cfg), "classifier_accuracy": acc, "val_windows": len(val_windows),
@@ -534,26 +545,18 @@ def _pairs_within(emb, seedg, key, differ):
     return float(np.mean(out)) if out else float("nan")
 
 
-def _real_rhythm_rows(skel, val, songs, fps, data_dir):
+def _real_rhythm_rows(skel, val, beats_by_song, fps):
     """Rhythm hit rate and BAS of the real validation dances that have their music."""
-    import librosa
     rows = []
     for d in val:
-        if d["source"] != "tang2018":
+        beats = beats_by_song.get(d["song"]) if d["source"] == "tang2018" else None
+        if beats is None:
             continue
-        for folder in sorted(os.listdir(os.path.join(data_dir, "tang2018"))):
-            c = json.load(open(os.path.join(data_dir, "tang2018", folder, "config.json")))
-            mp3 = os.path.join(data_dir, "tang2018", folder, "audio.mp3")
-            if os.path.exists(mp3) and f"{c['start_position']}-{c['end_position']}" == d["song"]:
-                y, sr = librosa.load(mp3, sr=22050, mono=True)
-                y = y[int(c["start_position"] / 25.0 * sr):]
-                _, beats = librosa.beat.beat_track(y=y, sr=sr, units="time")
-                p = _pos_of(skel, d["features"])
-                mb = motion_beats(p, fps)
-                beats = beats[beats < len(p) / fps]
-                rows.append({"method": "real", "mode": "music", "style": d["style"], "n": 1, "name": d["name"],
-                             "hit_rate": rhythm_hit_rate(mb, beats), "bas": beat_align_score(mb, beats)})
-                break
+        p = _pos_of(skel, d["features"])
+        mb = motion_beats(p, fps)
+        beats = beats[beats < len(p) / fps]
+        rows.append({"method": "real", "mode": "music", "style": d["style"], "n": 1, "name": d["name"],
+                     "hit_rate": rhythm_hit_rate(mb, beats), "bas": beat_align_score(mb, beats)})
     return rows
 
 
