@@ -34,10 +34,10 @@ def numpy_steps_only(model, n, takes):
     state = net.init_state(takes)
     x = np.zeros((takes, net.D), np.float32)
     cond = np.zeros((1, n, net.cond_dim), np.float32)
-    cts = [c[0] for c in net.cond_terms(cond)]
+    cts = net.cond_terms(cond)[0]
     t0 = time.perf_counter()
     for t in range(n):
-        mu, ls, lg = net.step(state, x, [np.broadcast_to(c[t], (takes, c.shape[1])) for c in cts])
+        mu, ls, lg = net.step(state, x, np.broadcast_to(cts[t], (takes, cts.shape[1])))
         x[:, :-2] = mu
     return time.perf_counter() - t0
 

@@ -37,7 +37,7 @@ def check(tensors, meta):
     assert max(errs) < TOL
     state = net.init_state(2)
     cts = net.cond_terms(c)
-    outs = [net.step(state, x[:, t], [ct[:, t] for ct in cts]) for t in range(T)]
+    outs = [net.step(state, x[:, t], cts[:, t]) for t in range(T)]
     smu = np.stack([o[0] for o in outs], 1)
     slg = np.stack([o[2] for o in outs], 1)
     print(f"streaming vs full: max |diff| {np.abs(smu - mu).max():.2e}")

@@ -57,10 +57,10 @@ def test_control_loop_gain_zero_is_the_open_loop_trend(tiny_model):
     from dance_synth_addon.core import melody
     target = np.sin(np.linspace(0, 6, 90)) + 3.0
     loop = synth.ControlLoop(tiny_model, target, 0.0)
-    zero = [np.zeros((2, c.shape[1]), np.float32) for c in loop.w]
+    zero = np.zeros((2, loop.w.shape[1]), np.float32)
     out = loop.add(zero, 40, np.zeros((2, tiny_model.D), np.float32))
-    want = (melody.control_signal(target, tiny_model.fps)[40] / tiny_model.control_scale) @ loop.w[0]
-    assert np.allclose(out[0], want[None], atol=1e-5)
+    want = (melody.control_signal(target, tiny_model.fps)[40] / tiny_model.control_scale) @ loop.w
+    assert np.allclose(out, want[None], atol=1e-5)
     with pytest.raises(InputError, match="gain"):
         synth.ControlLoop(tiny_model, target, -1.0)
 

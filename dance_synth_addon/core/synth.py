@@ -201,20 +201,20 @@ class ControlLoop:
         self.scale = model.control_scale
         self.start = model.seed_frames
         self.P = self.trend.shape[1]
-        self.w = [blk["cond_w"][:self.P] for blk in model.net.blocks]        # melody rows of the 1x1 convs
+        self.w = model.net.cond_rows(slice(0, self.P))                       # melody rows of the 1x1 convs
         sp = features.melody_speed_index(model.skel)                         # (M, 3) vel dims
         self.sp, self.sp_mean, self.sp_std = sp, model.mean[sp], model.std[sp]
         self.alpha = 1.0 - np.exp(-1.0 / (LEVEL_TAU_S * model.fps))
         self.level = None
 
     def add(self, cond_t, t, prev_frame):
-        """Add the melody control of frame t to the per-block conditioning terms; prev_frame (K, D)
+        """Add the melody control of frame t to the conditioning terms (net.cond_terms); prev_frame (K, D)
         is the last normalised frame (seed or sampled), whose joint speeds update the level."""
         inst = np.linalg.norm(prev_frame[:, self.sp] * self.sp_std + self.sp_mean, axis=-1).sum(-1)
         self.level = inst if self.level is None else self.level + self.alpha * (inst - self.level)
         error = self.target[t] - self.level if t >= self.start else np.zeros_like(self.level)
         c = ((self.trend[t][None] + self.gain * error[:, None]) / self.scale).astype(np.float32)  # (K, P)
-        return [ct + c @ w for ct, w in zip(cond_t, self.w)]
+        return cond_t + c @ self.w
 
 
 def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
@@ -293,9 +293,9 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
     for t in range(1, T):
         if (t - 1) % COND_CHUNK == 0:
             chunk = cond_all[t:t + COND_CHUNK][None]
-            cts = [c[0] for c in net.cond_terms(chunk)]
+            cts = net.cond_terms(chunk)[0]
             base = t
-        cond_t = [np.broadcast_to(c[t - base], (K, c.shape[1])) for c in cts]
+        cond_t = np.broadcast_to(cts[t - base], (K, cts.shape[1]))
         if loop is not None:
             cond_t = loop.add(cond_t, t, X[:, t - 1])
         mu, ls, lg = net.step(state, X[:, t - 1], cond_t)
