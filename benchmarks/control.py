@@ -18,17 +18,27 @@ sys.path.insert(0, ROOT)
 from dance_synth_addon.core import audio, melody, synth, weights as W  # noqa: E402
 
 
-def r_of(model, style, curve, takes, gain, seed=0, temperature=1.0):
+def r_of(model, style, curve, takes, gain, noise_follow=None, seed=0, temperature=1.0):
     ms = synth.generate(style, len(curve) / model.fps, seed=seed, takes=takes, melody=curve, model=model,
-                        temperature=temperature, control_gain=gain)
+                        temperature=temperature, control_gain=gain, noise_follow=noise_follow)
     S = model.seed_frames
     rs = [np.corrcoef(m.requested[S:], m.melody[S:])[0, 1] for m in ms]
     return float(np.mean(rs)), float(np.min(rs))
 
 
-def r_row(model, style, curve, takes, gains):
-    """(mean r, min r) per gain, flattened."""
-    return sum((r_of(model, style, curve, takes, g) for g in gains), ())
+def r_row(model, style, curve, takes, variants):
+    """(mean r, min r) per (label, gain, noise follow) variant, flattened."""
+    return sum((r_of(model, style, curve, takes, g, nf) for _, g, nf in variants), ())
+
+
+def variants_of(gains):
+    """Columns: each gain; the default gain also without the sampling-spread feedback (ablation)."""
+    out = []
+    for g in gains:
+        if g == synth.CONTROL_GAIN:
+            out.append((f"gain {g:g}, spread fixed", g, 0.0))
+        out.append((f"gain {g:g}", g, None))
+    return out
 
 
 def shapes(n, fps):
@@ -51,7 +61,7 @@ def main():
     ap.add_argument("--gains", default=f"0,{synth.CONTROL_GAIN:g}",
                     help="control feedback gains to compare (0 = the paper's open-loop trend signal)")
     a = ap.parse_args()
-    gains = [float(g) for g in a.gains.split(",")]
+    variants = variants_of([float(g) for g in a.gains.split(",")])
     model = synth.Model(a.weights)
     fps = model.fps
     n = int(a.seconds * fps)
@@ -59,34 +69,35 @@ def main():
     rows = []
     for name, c in shapes(n, fps).items():
         for style in model.styles:
-            rows.append(("drawn", name, style) + r_row(model, style, c, a.takes, gains))
+            rows.append(("drawn", name, style) + r_row(model, style, c, a.takes, variants))
     y, sr = audio.load(os.path.join(ROOT, "examples", "example_song.wav"))
     music = melody.music_melody_line(y, sr, fps)
     for style in model.styles:
-        rows.append(("music", "example song", style) + r_row(model, style, music, a.takes, gains))
+        rows.append(("music", "example song", style) + r_row(model, style, music, a.takes, variants))
     try:
         from training import data as D
         _, seqs, _ = D.load_dataset(fps, log=lambda *_: None)
         for d in [d for d in seqs if d["valid"] and not d["mirrored"]]:
             line = d["melody"][:n].astype(np.float64)
             if len(line) > 3 * model.seed_frames:
-                rows.append(("validation dance", d["name"], d["style"]) + r_row(model, d["style"], line, a.takes, gains))
+                rows.append(("validation dance", d["name"], d["style"]) + r_row(model, d["style"], line, a.takes, variants))
     except Exception as e:  # noqa: BLE001 - the data folder is optional here
         print(f"(validation curves skipped: {e})")
     print(f"melody consistency: Pearson r(requested, generated melody line), {a.seconds:g} s, {a.takes} takes each, "
           f"after the {model.seed_frames} seed frames\n")
     print("gain 0 is the paper's open-loop trend signal; the default gain closes the loop on the take's own level "
-          "(synth.ControlLoop)\n")
-    head = " | ".join(f"gain {g:g}: mean r | min r" for g in gains)
+          "and sets the sampling spread from the same error (synth.ControlLoop); 'spread fixed' is that gain with "
+          "the level feedback only\n")
+    head = " | ".join(f"{label}: mean r | min r" for label, _, _ in variants)
     print(f"| curve kind | curve | style | {head} |")
-    print("|---|---|---|" + "---|---|" * len(gains))
+    print("|---|---|---|" + "---|---|" * len(variants))
     for kind, name, style, *rs in rows:
         print(f"| {kind} | {name} | {style} | " + " | ".join(f"{v:.2f}" for v in rs) + " |")
     for kind in ("drawn", "music", "validation dance"):
         sel = [r[3:] for r in rows if r[0] == kind]
         if sel:
             cells = " | ".join(f"**{np.mean([x[2 * i] for x in sel]):.2f}** | {np.min([x[2 * i + 1] for x in sel]):.2f}"
-                               for i in range(len(gains)))
+                               for i in range(len(variants)))
             print(f"| **{kind}: mean over rows** | | | {cells} |")
     # random mode: no collapse over long runs
     stats = model.meta.get("data_summary", {})

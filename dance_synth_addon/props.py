@@ -60,8 +60,9 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
     temperature: FloatProperty(name="Temperature", default=1.0, min=0.0, max=3.0,
                                description="Sampling temperature: 0 follows the mean, higher is wilder")
     melody_follow: FloatProperty(name="Melody Follow", default=CONTROL_GAIN, min=0.0, max=8.0,
-                                 description="How hard the dance is pushed toward the melody line's level "
-                                             "(0: the paper's trend-only control, looser and closer to the data)")
+                                 description="How hard the dance is pushed toward the melody line's level, through the "
+                                             "control signal and the sampling spread (0: the paper's trend-only "
+                                             "control, looser and closer to the data)")
     seconds: FloatProperty(name="Length (s)", default=0.0, min=0.0, max=1800.0,
                            description="0: the song's length / the scene's frame range")
     foot_lock: BoolProperty(name="Foot lock", default=True, description="Pin feet while in contact")

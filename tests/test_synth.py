@@ -56,13 +56,27 @@ def test_melody_speed_index_gives_the_raw_melody_line():
 def test_control_loop_gain_zero_is_the_open_loop_trend(tiny_model):
     from dance_synth_addon.core import melody
     target = np.sin(np.linspace(0, 6, 90)) + 3.0
-    loop = synth.ControlLoop(tiny_model, target, 0.0)
+    loop = synth.ControlLoop(tiny_model, target, 0.0, tiny_model.styles[0])
     zero = np.zeros((2, loop.w.shape[1]), np.float32)
     out = loop.add(zero, 40, np.zeros((2, tiny_model.D), np.float32))
     want = (melody.control_signal(target, tiny_model.fps)[40] / tiny_model.control_scale) @ loop.w
     assert np.allclose(out, want[None], atol=1e-5)
+    assert np.all(loop.noise_gain == 1.0)          # open loop samples at the user's temperature
     with pytest.raises(InputError, match="gain"):
-        synth.ControlLoop(tiny_model, target, -1.0)
+        synth.ControlLoop(tiny_model, target, -1.0, tiny_model.styles[0])
+
+
+def test_control_loop_widens_sampling_of_a_slow_take_and_narrows_a_fast_one(tiny_model):
+    target = np.full(90, 6.0)
+    loop = synth.ControlLoop(tiny_model, target, synth.CONTROL_GAIN, tiny_model.styles[0])
+    speed = np.array([0.0, 6.0, 1e3])               # m/s of the melody joints: still, on target, far too fast
+    frames = np.zeros((3, tiny_model.D), np.float32)
+    frames[:, loop.sp] = -loop.sp_mean / loop.sp_std   # every melody joint at rest ...
+    frames[:, loop.sp[0, 0]] = (speed - loop.sp_mean[0, 0]) / loop.sp_std[0, 0]   # ... but the first, along x
+    loop.add(np.zeros((3, loop.w.shape[1]), np.float32), 40, frames)
+    g = loop.noise_gain[:, 0]
+    assert g[0] > 1.0 and abs(g[1] - 1.0) < 1e-3 and g[2] == synth.NOISE_RANGE[0], g
+    assert np.all((g >= synth.NOISE_RANGE[0]) & (g <= synth.NOISE_RANGE[1]))
 
 
 def test_closed_loop_control_follows_the_requested_line():

@@ -178,6 +178,8 @@ class SmoothNoise:
 
 CONTROL_GAIN = 4.0        # feedback gain of the melody control (see ControlLoop); 0 = open loop
 LEVEL_TAU_S = 0.1         # time constant of the running estimate of the dance's own melody level
+NOISE_FOLLOW = 0.125      # per unit of gain: log sampling-spread change per style std of melody error
+NOISE_RANGE = (0.5, 1.5)  # bounds of that spread factor
 
 
 class ControlLoop:
@@ -187,12 +189,16 @@ class ControlLoop:
     dance's own level L(t) and the requested one are the same curve. At synthesis time they are
     not: a take that is slower than requested would be told "stay flat" forever. So the signal is
     the requested trend plus gain * (requested L(t) - the take's own running level), the level
-    estimated causally from the sampled joint speeds (an exponential average, LEVEL_TAU_S). With
-    gain 0 this is exactly the open-loop trend of the requested line. benchmarks/control.py
-    measures the effect (Pearson r of requested vs produced melody line).
+    estimated causally from the sampled joint speeds (an exponential average, LEVEL_TAU_S).
+    The same error also sets how widely the next frame is sampled around the predicted mean
+    (`noise_gain`, exp(gain * NOISE_FOLLOW * error / style std), bounded by NOISE_RANGE): the mean
+    frame moves less than the data, the spread adds motion, so a take that is too slow is sampled
+    wider and one that is too fast narrower. With gain 0 this is exactly the open-loop trend of the
+    requested line at the user's temperature. benchmarks/control.py measures the effect (Pearson r
+    of requested vs produced melody line).
     """
 
-    def __init__(self, model, target, gain):
+    def __init__(self, model, target, gain, style, noise_follow=NOISE_FOLLOW):
         if not np.isfinite(gain) or gain < 0:
             raise InputError(f"control gain must be >= 0, got {gain}")
         self.trend = melody_mod.control_signal(target, model.fps)            # (T, P)
@@ -205,24 +211,30 @@ class ControlLoop:
         sp = features.melody_speed_index(model.skel)                         # (M, 3) vel dims
         self.sp, self.sp_mean, self.sp_std = sp, model.mean[sp], model.std[sp]
         self.alpha = 1.0 - np.exp(-1.0 / (LEVEL_TAU_S * model.fps))
+        if not np.isfinite(noise_follow) or noise_follow < 0:
+            raise InputError(f"noise follow must be >= 0, got {noise_follow}")
+        self.noise_k = self.gain * noise_follow / max(float(model.melody_stats[style]["std"]), 1e-6)
         self.level = None
+        self.noise_gain = None
 
     def add(self, cond_t, t, prev_frame):
         """Add the melody control of frame t to the conditioning terms (net.cond_terms); prev_frame (K, D)
-        is the last normalised frame (seed or sampled), whose joint speeds update the level."""
+        is the last normalised frame (seed or sampled), whose joint speeds update the level.
+        Also sets noise_gain (K, 1), the factor on the sampling spread of frame t."""
         inst = np.linalg.norm(prev_frame[:, self.sp] * self.sp_std + self.sp_mean, axis=-1).sum(-1)
         self.level = inst if self.level is None else self.level + self.alpha * (inst - self.level)
         error = self.target[t] - self.level if t >= self.start else np.zeros_like(self.level)
+        self.noise_gain = np.clip(np.exp(self.noise_k * error), *NOISE_RANGE).astype(np.float32)[:, None]
         c = ((self.trend[t][None] + self.gain * error[:, None]) / self.scale).astype(np.float32)  # (K, P)
         return cond_t + c @ self.w
 
 
 def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
              foot_lock=True, model=None, progress=None, cancel=None, noise_correlation=NOISE_CORRELATION,
-             control_gain=None, noise_order=None):
+             control_gain=None, noise_order=None, noise_follow=None):
     """Make `takes` dances of `seconds` in `style` (see generate_steps); returns [Motion]."""
     it = generate_steps(style, seconds, seed, takes, temperature, melody, seed_motion, foot_lock, model,
-                        noise_correlation, control_gain, noise_order)
+                        noise_correlation, control_gain, noise_order, noise_follow)
     while True:
         try:
             frac = next(it)
@@ -239,7 +251,7 @@ def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed
 
 def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
                    foot_lock=True, model=None, noise_correlation=NOISE_CORRELATION, control_gain=None,
-                   noise_order=None):
+                   noise_order=None, noise_follow=None):
     """Generator form of generate(): yields progress fractions, returns [Motion] (StopIteration.value).
 
     melody: None (random dance) or a relative curve sampled at the model fps (music, MIDI or
@@ -252,6 +264,8 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
     that independent draws put into the joints (measured: mean joint acceleration 3.6-5.5x the
     data's with order 1 at 0.95, 1.3-1.8x with order 2 at 0.9). Correlation 0 gives independent draws.
     control_gain: feedback of the melody control (ControlLoop); None = CONTROL_GAIN.
+    noise_follow: how much the melody error widens or narrows the sampling (ControlLoop);
+    None = NOISE_FOLLOW, 0 = the user's temperature throughout.
     """
     model = model or load_model()
     seconds = _check_params(model, style, seconds, takes, temperature)
@@ -278,7 +292,8 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
     # frame, closed-loop (see ControlLoop)
     on = 1.0 if melody is not None else 0.0
     target = requested_line(model, style, melody, T) if melody is not None else None
-    loop = ControlLoop(model, target, CONTROL_GAIN if control_gain is None else control_gain) \
+    loop = ControlLoop(model, target, CONTROL_GAIN if control_gain is None else control_gain, style,
+                       NOISE_FOLLOW if noise_follow is None else noise_follow) \
         if target is not None else None
     onehot = np.zeros(len(model.styles))
     onehot[si] = 1.0
@@ -301,6 +316,8 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
         mu, ls, lg = net.step(state, X[:, t - 1], cond_t)
         if t >= S:
             eps = noise.next()
+            if loop is not None:
+                eps = eps * loop.noise_gain
             X[:, t, :Dc] = mu + temperature * np.exp(ls) * eps
             X[:, t, Dc:] = (lg > 0).astype(np.float32)
         if t % 64 == 0:
