@@ -102,3 +102,12 @@ def losses(mu, log_sigma, logits, target, mask, cfg):
     bce = (bce * w).sum()
     total = nll + cfg.smooth_weight * smooth + cfg.contact_weight * bce
     return total, {"nll": float(nll.detach()), "smooth": float(smooth.detach()), "bce": float(bce.detach())}
+
+
+def from_weights(tensors, meta):
+    """A TCLSTM (eval mode) holding the tensors of a weights file (core/weights.py format)."""
+    from training.config import Config
+    cfg = Config.from_dict(meta["config"])
+    m = TCLSTM(cfg, len(meta["norm_mean"]), len(meta["styles"]))
+    m.load_state_dict({k: torch.from_numpy(v) for k, v in tensors.items() if k not in ("seeds", "seed_styles")})
+    return m.eval()

@@ -46,9 +46,15 @@ class Motion:
 class Model:
     """The loaded weights: numpy network, skeleton, normalisation, styles, seeds, melody stats."""
 
-    def __init__(self, path=None):
-        self.path = os.fspath(path or wmod.DEFAULT_PATH)
-        tensors, meta = wmod.load(self.path)
+    def __init__(self, path=None, loaded=None):
+        """From a weights file, or from `loaded` = (tensors, meta) already in memory (the fine-tuner's
+        current weights); either way through the same validation."""
+        self.path = os.fspath(path or wmod.DEFAULT_PATH) if loaded is None else "<memory>"
+        if loaded is None:
+            tensors, meta = wmod.load(self.path)
+        else:
+            tensors, meta = loaded
+            wmod.validate(tensors, meta, self.path)
         self.meta = meta
         self.cfg = meta["config"]
         self.net = TCLSTM(tensors, self.cfg)
@@ -217,16 +223,19 @@ class ControlLoop:
         self.level = None
         self.noise_gain = None
 
-    def add(self, cond_t, t, prev_frame):
-        """Add the melody control of frame t to the conditioning terms (net.cond_terms); prev_frame (K, D)
+    def signal(self, t, prev_frame):
+        """The melody inputs (K, P) of the control for frame t, in the model's units; prev_frame (K, D)
         is the last normalised frame (seed or sampled), whose joint speeds update the level.
         Also sets noise_gain (K, 1), the factor on the sampling spread of frame t."""
         inst = np.linalg.norm(prev_frame[:, self.sp] * self.sp_std + self.sp_mean, axis=-1).sum(-1)
         self.level = inst if self.level is None else self.level + self.alpha * (inst - self.level)
         error = self.target[t] - self.level if t >= self.start else np.zeros_like(self.level)
         self.noise_gain = np.clip(np.exp(self.noise_k * error), *NOISE_RANGE).astype(np.float32)[:, None]
-        c = ((self.trend[t][None] + self.gain * error[:, None]) / self.scale).astype(np.float32)  # (K, P)
-        return cond_t + c @ self.w
+        return ((self.trend[t][None] + self.gain * error[:, None]) / self.scale).astype(np.float32)
+
+    def add(self, cond_t, t, prev_frame):
+        """cond_t (the conditioning terms of frame t, net.cond_terms) plus its melody control."""
+        return cond_t + self.signal(t, prev_frame) @ self.w
 
 
 def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,

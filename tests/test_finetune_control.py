@@ -1,0 +1,41 @@
+"""training/finetune_control.py on the tiny random model: the torch pass re-derives the numpy take it
+learns from, the loss is finite, it resumes, and it exports a weights file the runtime loads."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch", reason="the fine-tuner needs torch")
+from training import data as data_mod  # noqa: E402
+
+if not os.path.isdir(data_mod.DATA_DIR):
+    pytest.skip(f"training data not found at {data_mod.DATA_DIR}", allow_module_level=True)
+
+
+def rows(run):
+    with open(os.path.join(run, "finetune.log")) as f:
+        return [json.loads(x) for x in f if x.startswith("{")]
+
+
+def test_finetune_runs_resumes_and_exports(tiny_weights_path, tmp_path):
+    from training import finetune_control as FT
+    from dance_synth_addon.core import synth
+    run = str(tmp_path / "ft")
+    args = ["--run-dir", run, "--weights", tiny_weights_path, "--limit-seqs", "6", "--own-batch", "2",
+            "--eval-every", "2", "--max-iterations", "2"]
+    FT.main(args)
+    r = rows(run)
+    assert [x["iteration"] for x in r] == [1, 2]
+    for x in r:
+        # the sampled frames rebuilt in torch (mean + spread x the same draws) are the numpy take's
+        assert x["torch_numpy_gap"] < 1e-3, x
+        assert np.isfinite(x["melody"]) and x["melody"] >= 0 and np.isfinite(x["nll"])
+    assert np.isfinite(r[-1]["quick_r"]) and np.isfinite(r[-1]["val_nll"])
+    FT.main(args)                                    # resumes from last.pt
+    assert [x["iteration"] for x in rows(run)][-2:] == [3, 4]
+    out = str(tmp_path / "ft.npz")
+    FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--export", out])
+    m = synth.Model(out)
+    assert m.meta["training"]["finetune_control"]["iterations"] == 4
+    assert synth.generate("salsa", 1.0, model=m)[0].frames == 30

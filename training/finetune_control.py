@@ -1,0 +1,243 @@
+"""Fine-tune the bundled TC-LSTM so that its own free-running takes follow the melody control.
+
+    python training/finetune_control.py --run-dir runs/ft --minutes 60     # resumes <run>/last.pt
+    python training/finetune_control.py --run-dir runs/ft --export dance_synth_addon/weights/tclstm.npz
+
+Why: trained teacher forced, the model sees real history, from which the next frame is mostly
+predictable, and learns to lean on the melody control only weakly; at synthesis time it sees its
+own history and the control has to do the work (open-loop r ~ 0.1, closed loop ~ 0.7,
+benchmarks/RESULTS_control.md). Each step here adds, to train.py's own loss on a data batch
+(which keeps the dance realistic), a melody loss on the model's own takes:
+  1. from 30 real seed frames the current weights dance freely for the rest of a training window,
+     exactly as at synthesis time (numpy streaming, synth.ControlLoop at the default gain, with
+     the window's own melody line as the request, synth.SmoothNoise);
+  2. a torch pass over that own history with the same control inputs re-derives the sampled frames
+     (mean + spread x the same draws) with gradients;
+  3. the loss is the squared difference, in units of the style's melody spread, between the
+     request and the melody level of those frames (joint speeds of the melody joints, both
+     Gaussian-smoothed over LEVEL_SIGMA_S so that the step rhythm itself is not penalised).
+Only training-split dances are requested; drawn shapes, music and validation dances stay held out.
+Progress goes to <run>/finetune.log; checkpoints every few minutes.
+"""
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+from training import data as data_mod, train as train_mod  # noqa: E402
+from training.config import Config  # noqa: E402
+from training.model import from_weights, losses  # noqa: E402
+from dance_synth_addon.core import features, melody, synth, weights as wmod  # noqa: E402
+
+LEVEL_SIGMA_S = 0.5     # smoothing of requested and produced level in the melody loss
+WINDOW = 240            # frames per own take (8 s: 30 seed + 210 free)
+
+
+def numpy_tensors(model):
+    return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in model.state_dict().items()}
+
+
+def runtime_model(model, base_tensors, meta):
+    t = numpy_tensors(model)
+    t["seeds"], t["seed_styles"] = base_tensors["seeds"], base_tensors["seed_styles"]
+    return synth.Model(loaded=(t, meta))
+
+
+def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6)):
+    """Free-running takes from the windows' seed frames, requesting each window's melody line with its
+    swing about the style's mean stretched by a random factor in `stretch` (8 s of a dance spans less
+    of the style's range than a drawn curve, which fit_to_style maps onto its 5th..95th percentiles).
+    -> own frames X (B, L, D), control inputs C (B, L, K), draws E (B, L, Dc), requests (B, L)."""
+    net = rt.net
+    B, L, S, D = len(wins), WINDOW, rt.seed_frames, rt.D
+    Dc = D - 2
+    P = rt.cfg["control_points"]
+    X = np.zeros((B, L, D), np.float32)
+    req = np.zeros((B, L))
+    rng = np.random.default_rng(seed)
+    mean = float(rt.melody_stats[style]["mean"])
+    for b, (i, s) in enumerate(wins):
+        X[b, :S] = seqs[i]["x"][s:s + S]
+        req[b] = np.maximum(mean + (seqs[i]["melody"][s:s + L] - mean) * rng.uniform(*stretch), 0.0)
+    req[:, :S] = np.asarray([seqs[i]["melody"][s:s + S] for i, s in wins])   # the seed frames' own level
+    loops = [synth.ControlLoop(rt, req[b], synth.CONTROL_GAIN, style) for b in range(B)]
+    noise = synth.SmoothNoise([np.random.default_rng([seed, b]) for b in range(B)], Dc,
+                              synth.NOISE_CORRELATION, synth.NOISE_ORDER)
+    C = np.zeros((B, L, net.cond_dim), np.float32)
+    C[:, :, P] = 1.0
+    C[:, :, P + 1 + rt.style_index(style)] = 1.0
+    E = np.zeros((B, L, Dc), np.float32)
+    state = net.init_state(B)
+    for t in range(1, L):
+        for b, lp in enumerate(loops):
+            C[b, t, :P] = lp.signal(t, X[b:b + 1, t - 1])[0]
+        mu, ls, lg = net.step(state, X[:, t - 1], net.cond_terms(C[:, t]))
+        if t >= S:
+            E[:, t] = noise.next() * np.concatenate([lp.noise_gain for lp in loops])
+            X[:, t, :Dc] = mu + np.exp(ls) * E[:, t]
+            X[:, t, Dc:] = (lg > 0).astype(np.float32)
+    return X, C, E, req
+
+
+def smooth(x, sigma):
+    """Gaussian smoothing along the last axis of (B, T), edge padding (melody.gaussian_smooth in torch)."""
+    r = int(np.ceil(4 * sigma))
+    k = torch.exp(-0.5 * (torch.arange(-r, r + 1, dtype=x.dtype) / sigma) ** 2)
+    k = (k / k.sum()).view(1, 1, -1)
+    return F.conv1d(F.pad(x[:, None], (r, r), mode="replicate"), k)[:, 0]
+
+
+def melody_loss(model, rt, X, C, E, req, style):
+    """-> (loss, |torch sample - numpy sample| max, produced/requested level ratio)."""
+    S = rt.seed_frames
+    Dc = rt.D - 2
+    mu, ls, _, _ = model(torch.from_numpy(X[:, :-1]), torch.from_numpy(C[:, 1:]))   # frames 1..L-1
+    sample = (mu + ls.exp() * torch.from_numpy(E[:, 1:]))[:, S - 1:]                # frames S..L-1
+    gap = float((sample.detach() - torch.from_numpy(X[:, S:, :Dc])).abs().max())
+    sp = features.melody_speed_index(rt.skel)
+    v = sample[..., torch.from_numpy(sp.ravel())].view(*sample.shape[:2], *sp.shape)
+    v = v * torch.from_numpy(rt.std[sp]) + torch.from_numpy(rt.mean[sp])
+    level = v.norm(dim=-1).sum(-1)                                                   # (B, T') m/s
+    sig = LEVEL_SIGMA_S * rt.fps
+    want = torch.from_numpy(req[:, S:]).float()
+    spread = float(rt.melody_stats[style]["std"])
+    a, b = smooth(level, sig), smooth(want, sig)
+    loss = (((a - b) / spread) ** 2).mean()
+    return loss, gap, float(a.detach().mean() / b.mean())
+
+
+def quick_r(rt, seqs):
+    """Mean Pearson r of 20 s takes on two held-out validation lines and the example song (a progress
+    signal only; benchmarks/control.py is the measurement)."""
+    from dance_synth_addon.core import audio
+    y, sr = audio.load(os.path.join(ROOT, "examples", "example_song.wav"))
+    music = melody.music_melody_line(y, sr, rt.fps)
+    n = int(20 * rt.fps)
+    cases = [("waltz", music[:n]), ("salsa", music[:n])]
+    cases += [(d["style"], d["melody"][:n].astype(np.float64)) for d in seqs
+              if d["valid"] and not d["mirrored"] and d["name"] in ("DANCE_W_23", "60_14")]
+    rs = [m.info["melody_r"] for st, line in cases
+          for m in synth.generate(st, len(line) / rt.fps, seed=1, takes=2, melody=line, model=rt, foot_lock=False)]
+    return float(np.mean(rs))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run-dir", default="runs/ft")
+    ap.add_argument("--weights", default=wmod.DEFAULT_PATH, help="the weights to start from")
+    ap.add_argument("--minutes", type=float, default=60.0, help="wall time of this run (resumable)")
+    ap.add_argument("--max-iterations", type=int, default=0, help="stop after this many iterations of this run")
+    ap.add_argument("--melody-weight", type=float, default=0.5)
+    ap.add_argument("--lr", type=float, default=2e-5)
+    ap.add_argument("--own-batch", type=int, default=12)
+    ap.add_argument("--eval-every", type=int, default=60, help="iterations between quick r checks")
+    ap.add_argument("--export", help="write the fine-tuned weights here and stop")
+    ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
+    a = ap.parse_args(argv)
+    os.makedirs(a.run_dir, exist_ok=True)
+    log_f = open(os.path.join(a.run_dir, "finetune.log"), "a")
+
+    def log(msg):
+        print(msg, flush=True)
+        log_f.write(msg + "\n")
+        log_f.flush()
+
+    base_tensors, meta = wmod.load(a.weights)
+    model = from_weights(base_tensors, meta).train()
+    cfg = Config.from_dict(meta["config"])
+    opt = torch.optim.Adam(model.parameters(), lr=a.lr)
+    ckpt = os.path.join(a.run_dir, "last.pt")
+    it, hist, wall0 = 0, [], 0.0
+    if os.path.exists(ckpt):
+        ck = torch.load(ckpt, map_location="cpu", weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        it, hist, wall0 = ck["iteration"], ck["history"], ck["wall_seconds"]
+        log(f"resuming {ckpt} at iteration {it}")
+    if a.export:
+        t = numpy_tensors(model)
+        t["seeds"], t["seed_styles"] = base_tensors["seeds"], base_tensors["seed_styles"]
+        m2 = dict(meta)
+        m2["training"] = dict(meta.get("training", {}))
+        m2["training"]["finetune_control"] = {
+            "iterations": it, "wall_minutes": wall0 / 60.0, "melody_weight": a.melody_weight, "lr": a.lr,
+            "level_sigma_s": LEVEL_SIGMA_S, "window": WINDOW, "history_tail": hist[-5:]}
+        wmod.save(a.export, t, m2)
+        log(f"wrote {a.export} (iteration {it})")
+        return
+    stats = {"mean": meta["norm_mean"], "std": meta["norm_std"], "control_scale": meta["control_scale"],
+             "melody": meta["melody_stats"]}
+    _, seqs, _ = data_mod.load_dataset(cfg.fps, log=lambda *_: None)
+    seqs = [d for d in seqs if d["style"] in cfg.styles]
+    if a.limit_seqs:
+        seqs = [d for d in seqs if not d["valid"]][:a.limit_seqs] + [d for d in seqs if d["valid"]][:2]
+    train_mod.prepare(seqs, cfg, stats)
+    train = [d for d in seqs if not d["valid"]]
+    styles = [s for s in cfg.styles if any(d["style"] == s and len(d["x"]) > WINDOW for d in train)]
+    rng = np.random.default_rng(1000 + it)
+    t_start, last_save = time.time(), time.time()
+
+    def save():
+        state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it, "history": hist,
+                 "wall_seconds": wall0 + time.time() - t_start, "args": vars(a)}
+        torch.save(state, ckpt + ".tmp")
+        os.replace(ckpt + ".tmp", ckpt)
+
+    if it == 0:
+        r0 = quick_r(runtime_model(model, base_tensors, meta), seqs)
+        hist.append({"iteration": 0, "quick_r": r0})
+        log(f"start: quick r {r0:.3f}")
+    it0 = it
+    while time.time() - t_start < a.minutes * 60 and not (a.max_iterations and it - it0 >= a.max_iterations):
+        # the data loss of train.py (teacher forced)
+        wins = train_mod.make_windows(train, cfg.seq_len, rng)
+        bw = [wins[i] for i in rng.choice(len(wins), min(cfg.batch, len(wins)), replace=False)]
+        x, c, y, m = train_mod.batch_from(train, bw, cfg, rng)
+        x = F.dropout(x, cfg.input_dropout, training=True)
+        mu, ls, lg, _ = model(x, c)
+        l_data, parts = losses(mu, ls, lg, y, m, cfg)
+        # the melody loss on own takes of one style
+        style = styles[int(rng.integers(len(styles)))]
+        cand = [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == style
+                for s in range(0, len(d["x"]) - WINDOW, WINDOW // 2)]
+        ow = [cand[j] for j in rng.choice(len(cand), min(a.own_batch, len(cand)), replace=False)]
+        rt = runtime_model(model, base_tensors, meta)
+        t0 = time.time()
+        with torch.no_grad():
+            X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)))
+        t_own = time.time() - t0
+        l_mel, gap, ratio = melody_loss(model, rt, X, C, E, req, style)
+        loss = l_data + a.melody_weight * l_mel
+        for g in opt.param_groups:
+            g["lr"] = a.lr * min(1.0, (it + 1) / 30.0)          # warm-up: Adam's moments start empty
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        it += 1
+        row = {"iteration": it, "nll": parts["nll"], "bce": parts["bce"], "melody": float(l_mel.detach()),
+               "level_ratio": ratio, "style": style, "torch_numpy_gap": gap,
+               "own_take_s": t_own, "minutes": (wall0 + time.time() - t_start) / 60.0}
+        if it % a.eval_every == 0:
+            model.eval()
+            row["val_nll"] = train_mod.evaluate(model, seqs, cfg, rng)
+            row["quick_r"] = quick_r(runtime_model(model, base_tensors, meta), seqs)
+            model.train()
+        hist.append(row)
+        log(json.dumps(row))
+        if time.time() - last_save > 180:
+            save()
+            last_save = time.time()
+    save()
+    log(f"stopped at iteration {it}, {(wall0 + time.time() - t_start) / 60:.1f} min")
+
+
+if __name__ == "__main__":
+    main()
