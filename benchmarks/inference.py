@@ -45,13 +45,10 @@ def numpy_steps_only(model, n, takes):
 def torch_steps(tensors, meta, n, takes):
     import torch
     torch.set_num_threads(1)
-    from training.config import Config
-    from training.model import TCLSTM
-    cfg = Config.from_dict(meta["config"])
-    D = len(meta["norm_mean"])
-    m = TCLSTM(cfg, D, len(meta["styles"]))
-    m.load_state_dict({k: torch.from_numpy(v) for k, v in tensors.items() if k not in ("seeds", "seed_styles")})
-    m.eval()
+    from training.model import from_weights
+    m = from_weights(tensors, meta)
+    cfg = m.cfg
+    D = m.feat_dim
     # receptive field of the encoder: the window an eager step must re-run
     R = 2 * (cfg.input_kernel - 1) + sum((cfg.res_kernel - 1) * d for d in cfg.dilations) + 1
     hist = torch.zeros(takes, R, D)

@@ -8,18 +8,10 @@ from dance_synth_addon.core import tclstm, weights as W
 
 torch = pytest.importorskip("torch", reason="torch is needed for the numpy/torch parity test")
 from training.config import Config  # noqa: E402
-from training.model import TCLSTM as TorchTCLSTM  # noqa: E402
+from training.model import TCLSTM as TorchTCLSTM, from_weights as torch_model  # noqa: E402
 
 T = 300
 TOL = 5e-5   # float32 through 10 residual blocks and 2 LSTM layers over 300 frames (seen: ~3e-6)
-
-
-def torch_model(tensors, meta):
-    cfg = Config.from_dict(meta["config"])
-    D = len(meta["norm_mean"])
-    m = TorchTCLSTM(cfg, D, len(meta["styles"]))
-    m.load_state_dict({k: torch.from_numpy(v) for k, v in tensors.items() if k not in ("seeds", "seed_styles")})
-    return m.eval()
 
 
 def check(tensors, meta):
