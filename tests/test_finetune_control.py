@@ -37,5 +37,6 @@ def test_finetune_runs_resumes_and_exports(tiny_weights_path, tmp_path):
     out = str(tmp_path / "ft.npz")
     FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--export", out])
     m = synth.Model(out)
-    assert m.meta["training"]["finetune_control"]["iterations"] == 4
+    ft = m.meta["training"]["finetune_control"]
+    assert ft["iterations"] == 4 and ft["own_batch"] == 2        # the run's settings, not the export command's
     assert synth.generate("salsa", 1.0, model=m)[0].frames == 30

@@ -166,9 +166,10 @@ def main(argv=None):
         t["seeds"], t["seed_styles"] = base_tensors["seeds"], base_tensors["seed_styles"]
         m2 = dict(meta)
         m2["training"] = dict(meta.get("training", {}))
+        run_args = ck["args"] if os.path.exists(ckpt) else vars(a)       # the training run's settings
         m2["training"]["finetune_control"] = {
-            "iterations": it, "wall_minutes": wall0 / 60.0, "melody_weight": a.melody_weight, "lr": a.lr,
-            "level_sigma_s": LEVEL_SIGMA_S, "window": WINDOW, "history_tail": hist[-5:]}
+            "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": LEVEL_SIGMA_S, "window": WINDOW,
+            **{k: run_args[k] for k in ("melody_weight", "lr", "own_batch")}, "history_tail": hist[-5:]}
         wmod.save(a.export, t, m2)
         log(f"wrote {a.export} (iteration {it})")
         return
