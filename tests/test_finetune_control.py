@@ -32,8 +32,11 @@ def test_finetune_runs_resumes_and_exports(tiny_weights_path, tmp_path):
         assert x["torch_numpy_gap"] < 1e-3, x
         assert np.isfinite(x["melody"]) and x["melody"] >= 0 and np.isfinite(x["nll"])
     assert np.isfinite(r[-1]["quick_r"]) and np.isfinite(r[-1]["val_nll"])
-    FT.main(args)                                    # resumes from last.pt
-    assert [x["iteration"] for x in rows(run)][-2:] == [3, 4]
+    FT.main(args + ["--random-share", "1.0"])       # resumes from last.pt; random (control off) takes
+    r = rows(run)
+    assert [x["iteration"] for x in r][-2:] == [3, 4]
+    assert [x["control"] for x in r] == [True, True, False, False]
+    assert all(x["torch_numpy_gap"] < 1e-3 and np.isfinite(x["melody"]) for x in r[-2:])
     out = str(tmp_path / "ft.npz")
     FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--export", out])
     m = synth.Model(out)

@@ -50,10 +50,13 @@ def runtime_model(model, base_tensors, meta):
     return synth.Model(loaded=(t, meta))
 
 
-def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6)):
+def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True):
     """Free-running takes from the windows' seed frames, requesting each window's melody line with its
     swing about the style's mean stretched by a random factor in `stretch` (8 s of a dance spans less
     of the style's range than a drawn curve, which fit_to_style maps onto its 5th..95th percentiles).
+    control=False: random takes (control off, as synthesis without a melody); the window's own line,
+    unstretched, is then only the reference the loss compares with, so random takes keep the data's
+    energy rather than drift with the controlled ones.
     -> own frames X (B, L, D), control inputs C (B, L, K), draws E (B, L, Dc), requests (B, L)."""
     net = rt.net
     B, L, S, D = len(wins), WINDOW, rt.seed_frames, rt.D
@@ -65,13 +68,14 @@ def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6)):
     mean = float(rt.melody_stats[style]["mean"])
     for b, (i, s) in enumerate(wins):
         X[b, :S] = seqs[i]["x"][s:s + S]
-        req[b] = np.maximum(mean + (seqs[i]["melody"][s:s + L] - mean) * rng.uniform(*stretch), 0.0)
+        k = rng.uniform(*stretch) if control else 1.0
+        req[b] = np.maximum(mean + (seqs[i]["melody"][s:s + L] - mean) * k, 0.0)
     req[:, :S] = np.asarray([seqs[i]["melody"][s:s + S] for i, s in wins])   # the seed frames' own level
-    loops = [synth.ControlLoop(rt, req[b], synth.CONTROL_GAIN, style) for b in range(B)]
+    loops = [synth.ControlLoop(rt, req[b], synth.CONTROL_GAIN, style) for b in range(B)] if control else []
     noise = synth.SmoothNoise([np.random.default_rng([seed, b]) for b in range(B)], Dc,
                               synth.NOISE_CORRELATION, synth.NOISE_ORDER)
     C = np.zeros((B, L, net.cond_dim), np.float32)
-    C[:, :, P] = 1.0
+    C[:, :, P] = 1.0 if control else 0.0
     C[:, :, P + 1 + rt.style_index(style)] = 1.0
     E = np.zeros((B, L, Dc), np.float32)
     state = net.init_state(B)
@@ -80,7 +84,7 @@ def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6)):
             C[b, t, :P] = lp.signal(t, X[b:b + 1, t - 1])[0]
         mu, ls, lg = net.step(state, X[:, t - 1], net.cond_terms(C[:, t]))
         if t >= S:
-            E[:, t] = noise.next() * np.concatenate([lp.noise_gain for lp in loops])
+            E[:, t] = noise.next() * (np.concatenate([lp.noise_gain for lp in loops]) if control else 1.0)
             X[:, t, :Dc] = mu + np.exp(ls) * E[:, t]
             X[:, t, Dc:] = (lg > 0).astype(np.float32)
     return X, C, E, req
@@ -137,6 +141,8 @@ def main(argv=None):
     ap.add_argument("--melody-weight", type=float, default=0.5)
     ap.add_argument("--lr", type=float, default=2e-5)
     ap.add_argument("--own-batch", type=int, default=12)
+    ap.add_argument("--random-share", type=float, default=0.0,
+                    help="share of steps whose own takes are random (control off), against drift of random mode")
     ap.add_argument("--eval-every", type=int, default=60, help="iterations between quick r checks")
     ap.add_argument("--export", help="write the fine-tuned weights here and stop")
     ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
@@ -169,7 +175,8 @@ def main(argv=None):
         run_args = ck["args"] if os.path.exists(ckpt) else vars(a)       # the training run's settings
         m2["training"]["finetune_control"] = {
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": LEVEL_SIGMA_S, "window": WINDOW,
-            **{k: run_args[k] for k in ("melody_weight", "lr", "own_batch")}, "history_tail": hist[-5:]}
+            **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "random_share")},
+            "history_tail": hist[-5:]}
         wmod.save(a.export, t, m2)
         log(f"wrote {a.export} (iteration {it})")
         return
@@ -211,8 +218,9 @@ def main(argv=None):
         ow = [cand[j] for j in rng.choice(len(cand), min(a.own_batch, len(cand)), replace=False)]
         rt = runtime_model(model, base_tensors, meta)
         t0 = time.time()
+        control = bool(rng.random() >= a.random_share)
         with torch.no_grad():
-            X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)))
+            X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)), control=control)
         t_own = time.time() - t0
         l_mel, gap, ratio = melody_loss(model, rt, X, C, E, req, style)
         loss = l_data + a.melody_weight * l_mel
@@ -224,7 +232,7 @@ def main(argv=None):
         opt.step()
         it += 1
         row = {"iteration": it, "nll": parts["nll"], "bce": parts["bce"], "melody": float(l_mel.detach()),
-               "level_ratio": ratio, "style": style, "torch_numpy_gap": gap,
+               "level_ratio": ratio, "style": style, "control": control, "torch_numpy_gap": gap,
                "own_take_s": t_own, "minutes": (wall0 + time.time() - t_start) / 60.0}
         if it % a.eval_every == 0:
             model.eval()
