@@ -190,6 +190,7 @@ def main(argv=None):
     train = [d for d in seqs if not d["valid"]]
     styles = [s for s in cfg.styles if any(d["style"] == s and len(d["x"]) > WINDOW for d in train)]
     rng = np.random.default_rng(1000 + it)
+    torch.manual_seed(1000 + it)                          # input dropout: repeatable runs
     t_start, last_save = time.time(), time.time()
 
     def save():
