@@ -188,7 +188,10 @@ def main(argv=None):
         seqs = [d for d in seqs if not d["valid"]][:a.limit_seqs] + [d for d in seqs if d["valid"]][:2]
     train_mod.prepare(seqs, cfg, stats)
     train = [d for d in seqs if not d["valid"]]
-    styles = [s for s in cfg.styles if any(d["style"] == s and len(d["x"]) > WINDOW for d in train)]
+    # own-take windows per style: (sequence index, start), half-overlapping, training split only
+    cands = {st: [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == st
+                  for s in range(0, len(d["x"]) - WINDOW, WINDOW // 2)] for st in cfg.styles}
+    styles = [st for st in cfg.styles if cands[st]]
     rng = np.random.default_rng(1000 + it)
     torch.manual_seed(1000 + it)                          # input dropout: repeatable runs
     t_start, last_save = time.time(), time.time()
@@ -214,8 +217,7 @@ def main(argv=None):
         l_data, parts = losses(mu, ls, lg, y, m, cfg)
         # the melody loss on own takes of one style
         style = styles[int(rng.integers(len(styles)))]
-        cand = [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == style
-                for s in range(0, len(d["x"]) - WINDOW, WINDOW // 2)]
+        cand = cands[style]
         ow = [cand[j] for j in rng.choice(len(cand), min(a.own_batch, len(cand)), replace=False)]
         rt = runtime_model(model, base_tensors, meta)
         t0 = time.time()

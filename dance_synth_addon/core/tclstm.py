@@ -167,9 +167,8 @@ class TCLSTM:
             h = h + g @ self.res_w[b] + self.res_b[b]
         m = np.maximum(gates @ self.skip_w + self.skip_b, 0)
         H = self.H
-        xh = [np.zeros((B, self.code + H), np.float32)] + \
-             [np.zeros((B, 2 * H), np.float32) for _ in self.lstm[1:]]
-        cs = [np.zeros((B, H), np.float32) for _ in self.lstm]
+        st = self.init_state(B)
+        xh, cs = st["xh"], st["c"]
         ys = np.zeros((B, T, H), np.float32)
         for t in range(T):
             xh[0][:, :self.code] = m[:, t]
