@@ -32,7 +32,6 @@ import torch.nn.functional as F
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from training import data as data_mod, train as train_mod  # noqa: E402
-from training.config import Config  # noqa: E402
 from training.model import from_weights, losses  # noqa: E402
 from dance_synth_addon.core import features, melody, synth, weights as wmod  # noqa: E402
 
@@ -40,14 +39,15 @@ LEVEL_SIGMA_S = 0.5     # smoothing of requested and produced level in the melod
 WINDOW = 240            # frames per own take (8 s: 30 seed + 210 free)
 
 
-def numpy_tensors(model):
-    return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in model.state_dict().items()}
+def weights_tensors(model, base_tensors):
+    """The model's current tensors in the weights-file layout, with the base file's seed clips."""
+    t = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in model.state_dict().items()}
+    t["seeds"], t["seed_styles"] = base_tensors["seeds"], base_tensors["seed_styles"]
+    return t
 
 
 def runtime_model(model, base_tensors, meta):
-    t = numpy_tensors(model)
-    t["seeds"], t["seed_styles"] = base_tensors["seeds"], base_tensors["seed_styles"]
-    return synth.Model(loaded=(t, meta))
+    return synth.Model(loaded=(weights_tensors(model, base_tensors), meta))
 
 
 def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True):
@@ -157,7 +157,7 @@ def main(argv=None):
 
     base_tensors, meta = wmod.load(a.weights)
     model = from_weights(base_tensors, meta).train()
-    cfg = Config.from_dict(meta["config"])
+    cfg = model.cfg
     opt = torch.optim.Adam(model.parameters(), lr=a.lr)
     ckpt = os.path.join(a.run_dir, "last.pt")
     it, hist, wall0 = 0, [], 0.0
@@ -168,8 +168,6 @@ def main(argv=None):
         it, hist, wall0 = ck["iteration"], ck["history"], ck["wall_seconds"]
         log(f"resuming {ckpt} at iteration {it}")
     if a.export:
-        t = numpy_tensors(model)
-        t["seeds"], t["seed_styles"] = base_tensors["seeds"], base_tensors["seed_styles"]
         m2 = dict(meta)
         m2["training"] = dict(meta.get("training", {}))
         run_args = ck["args"] if os.path.exists(ckpt) else vars(a)       # the training run's settings
@@ -177,7 +175,7 @@ def main(argv=None):
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": LEVEL_SIGMA_S, "window": WINDOW,
             **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "random_share")},
             "history_tail": hist[-5:]}
-        wmod.save(a.export, t, m2)
+        wmod.save(a.export, weights_tensors(model, base_tensors), m2)
         log(f"wrote {a.export} (iteration {it})")
         return
     stats = {"mean": meta["norm_mean"], "std": meta["norm_std"], "control_scale": meta["control_scale"],
