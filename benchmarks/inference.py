@@ -23,10 +23,24 @@ sys.path.insert(0, ROOT)
 from dance_synth_addon.core import synth, weights as W  # noqa: E402
 
 
-def numpy_run(model, seconds, takes):
+def numpy_run(model, seconds, takes, melody=None, foot_lock=False):
     t0 = time.perf_counter()
-    synth.generate(model.styles[0], seconds, seed=0, takes=takes, model=model, foot_lock=False)
+    synth.generate(model.styles[0], seconds, seed=0, takes=takes, model=model, melody=melody, foot_lock=foot_lock)
     return time.perf_counter() - t0
+
+
+def matmul_floor(model, n):
+    """Seconds for only the step's matrix products (each weight matrix times a vector), n times:
+    the memory-bandwidth floor of a step, whatever numpy does around them."""
+    net = model.net
+    ws = [net.in1.wall, net.in2.wall] + [c.wall for c in net.dil] + net.res_w[:-1] + [net.skip_w] + \
+         [w for w, _ in net.lstm] + [net.head_w]
+    xs = [np.ones((1, w.shape[0]), np.float32) for w in ws]
+    t0 = time.perf_counter()
+    for _ in range(n):
+        for x, w in zip(xs, ws):
+            x @ w
+    return time.perf_counter() - t0, sum(w.nbytes for w in ws), len(ws)
 
 
 def numpy_steps_only(model, n, takes):
@@ -37,7 +51,7 @@ def numpy_steps_only(model, n, takes):
     cts = net.cond_terms(cond)[0]
     t0 = time.perf_counter()
     for t in range(n):
-        mu, ls, lg = net.step(state, x, np.broadcast_to(cts[t], (takes, cts.shape[1])))
+        mu, ls, lg = net.step(state, x, cts[t][None])
         x[:, :-2] = mu
     return time.perf_counter() - t0
 
@@ -79,7 +93,7 @@ def main():
     n = int(a.seconds * fps)
     rows = []
     for takes in (1, 4):
-        dt = numpy_run(model, a.seconds, takes)          # timed without tracemalloc (it slows numpy)
+        dt = min(numpy_run(model, a.seconds, takes) for _ in range(3))   # best of 3, without tracemalloc (it slows numpy)
         tracemalloc.start()
         numpy_run(model, a.seconds, takes)
         peak = tracemalloc.get_traced_memory()[1]
@@ -90,6 +104,9 @@ def main():
         except ImportError:
             tt, R = float("nan"), 0
         rows.append((takes, dt, steps, tt, peak))
+    line = np.sin(np.arange(n) / 40.0)
+    t_mel = min(numpy_run(model, a.seconds, 1, melody=line, foot_lock=True) for _ in range(3))
+    floor, nbytes, nmat = matmul_floor(model, n)
     print(f"weights: {os.path.relpath(a.weights, ROOT)} ({os.path.getsize(a.weights) / 2**20:.1f} MB), "
           f"load + validate {load_s * 1000:.0f} ms; model rate {fps:g} fps; {a.seconds:g} s = {n} frames; 1 core")
     print()
@@ -99,6 +116,10 @@ def main():
         print(f"| {takes} | {dt:.2f} | {a.seconds * takes / dt:.0f}x | {steps / n * 1000:.3f} | {tt / n * 1000:.3f} | "
               f"{tt / steps:.1f}x faster | {peak / 2**20:.0f} |")
     print(f"\ntorch eager re-runs the encoder over its {R}-frame receptive field each step; numpy streams (ring buffers).")
+    print(f"\n1 take with a melody line and foot lock (what the panel runs): {t_mel:.2f} s, "
+          f"{a.seconds / t_mel:.0f}x real time.")
+    print(f"Matrix products alone ({nmat} per step, {nbytes / 1e6:.1f} MB of weights): {floor:.2f} s for {n} steps "
+          f"({floor / n * 1000:.3f} ms/step, {nbytes * n / floor / 1e9:.0f} GB/s): the floor of one take at this model size.")
     secs = a.long_minutes * 60
     curve = np.sin(np.arange(int(secs * fps)) / 40.0)
     t0 = time.perf_counter()

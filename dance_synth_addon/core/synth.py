@@ -140,6 +140,7 @@ def requested_line(model, style, melody, n_frames):
 
 NOISE_CORRELATION = 0.9   # pole of the sampling-noise filter (see SmoothNoise)
 NOISE_ORDER = 2           # 1: AR(1) noise; 2: two AR(1) stages in cascade (smoother second differences)
+WHITE_CHUNK = 64          # frames of white draws taken from each take's generator at once
 
 
 class SmoothNoise:
@@ -158,8 +159,9 @@ class SmoothNoise:
         if order not in (1, 2):
             raise InputError(f"noise order must be 1 or 2, got {order}")
         self.rngs, self.dim, self.rho, self.order = rngs, dim, np.float32(rho), order
+        self._buf, self._row = np.zeros((len(rngs), 0, dim), np.float32), 0
         self.b = np.float32(np.sqrt(1.0 - rho ** 2))
-        self.s1 = self._white()
+        self.s1 = self._white().copy()
         if order == 2:
             self.scale = np.float32(np.sqrt((1.0 - rho ** 2) ** 3 / (1.0 + rho ** 2)))
             self.s1 = self.s1 / self.b               # stationary variance of the first stage
@@ -168,17 +170,27 @@ class SmoothNoise:
                 self.next()
 
     def _white(self):
-        return np.stack([r.standard_normal(self.dim).astype(np.float32) for r in self.rngs])
+        """Next white draws (K, dim). Drawn WHITE_CHUNK frames ahead per take: the same numbers as
+        one draw per frame (a Generator's stream does not depend on how it is split), fewer calls."""
+        if self._row >= self._buf.shape[1]:
+            self._buf = np.stack([r.standard_normal((WHITE_CHUNK, self.dim)) for r in self.rngs]).astype(np.float32)
+            self._row = 0
+        self._row += 1
+        return self._buf[:, self._row - 1]
 
     def current(self):
-        return self.s1 if self.order == 1 else self.scale * self.s2
+        """A new array: the state itself is updated in place by next()."""
+        return self.s1.copy() if self.order == 1 else self.scale * self.s2
 
     def next(self):
+        s1 = self.s1
+        s1 *= self.rho                      # in place: one call per operation, same arithmetic
         if self.order == 1:
-            self.s1 = self.rho * self.s1 + self.b * self._white()
+            s1 += self.b * self._white()
         else:
-            self.s1 = self.rho * self.s1 + self._white()
-            self.s2 = self.rho * self.s2 + self.s1
+            s1 += self._white()
+            self.s2 *= self.rho
+            self.s2 += s1
         return self.current()
 
 
@@ -227,10 +239,12 @@ class ControlLoop:
         """The melody inputs (K, P) of the control for frame t, in the model's units; prev_frame (K, D)
         is the last normalised frame (seed or sampled), whose joint speeds update the level.
         Also sets noise_gain (K, 1), the factor on the sampling spread of frame t."""
-        inst = np.linalg.norm(prev_frame[:, self.sp] * self.sp_std + self.sp_mean, axis=-1).sum(-1)
+        v = prev_frame[:, self.sp] * self.sp_std + self.sp_mean
+        inst = np.sqrt((v * v).sum(-1)).sum(-1)        # joint speeds summed (np.linalg.norm, fewer calls)
         self.level = inst if self.level is None else self.level + self.alpha * (inst - self.level)
         error = self.target[t] - self.level if t >= self.start else np.zeros_like(self.level)
-        self.noise_gain = np.clip(np.exp(self.noise_k * error), *NOISE_RANGE).astype(np.float32)[:, None]
+        gain = np.minimum(np.maximum(np.exp(self.noise_k * error), NOISE_RANGE[0]), NOISE_RANGE[1])
+        self.noise_gain = gain.astype(np.float32)[:, None]
         return ((self.trend[t][None] + self.gain * error[:, None]) / self.scale).astype(np.float32)
 
     def add(self, cond_t, t, prev_frame):
@@ -319,16 +333,21 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
             chunk = cond_all[t:t + COND_CHUNK][None]
             cts = net.cond_terms(chunk)[0]
             base = t
-        cond_t = np.broadcast_to(cts[t - base], (K, cts.shape[1]))
+        cond_t = cts[t - base][None]            # (1, N): broadcasts over the takes
         if loop is not None:
             cond_t = loop.add(cond_t, t, X[:, t - 1])
         mu, ls, lg = net.step(state, X[:, t - 1], cond_t)
         if t >= S:
             eps = noise.next()
             if loop is not None:
-                eps = eps * loop.noise_gain
-            X[:, t, :Dc] = mu + temperature * np.exp(ls) * eps
-            X[:, t, Dc:] = (lg > 0).astype(np.float32)
+                eps *= loop.noise_gain
+            x = np.exp(ls)                  # mu + temperature * sigma * eps, in place
+            if temperature != 1.0:
+                x *= temperature
+            x *= eps
+            x += mu
+            X[:, t, :Dc] = x
+            np.greater(lg, 0, out=X[:, t, Dc:])
         if t % 64 == 0:
             yield t / T  # a generator: the modal operator steps it and can stop it
     feats = X.astype(np.float64) * model.std + model.mean

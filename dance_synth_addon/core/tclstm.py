@@ -1,7 +1,9 @@
 """TC-LSTM inference in numpy, streaming: each new frame costs O(1) in the sequence length.
 
 Every causal convolution multiplies its new input by all its taps at once and keeps a ring of
-the partial sums that later frames will need ((k-1)*d + 1 slots); the LSTM keeps (h, c).
+the partial sums that later frames will need ((k-1)*d + 1 slots; the two-tap dilated convs keep
+only x(t') @ first tap for the last d frames, their bias riding in the control terms); the LSTM
+keeps (h, c).
 Several takes run together as a batch (B). The torch twin is training/model.py;
 tests/test_parity.py checks both agree, and that streaming equals the full-sequence evaluation
 here (`forward_sequence`).
@@ -13,6 +15,8 @@ sigmoid(x) = (1 + tanh(x / 2)) / 2, the 1/2 inside folded into the weights that 
 1/2 outside into the weights that read the gate, so each gated unit costs one tanh.
 """
 import numpy as np
+
+from .errors import WeightsError
 
 
 class _Conv:
@@ -49,6 +53,20 @@ class _Conv:
         (zero history)."""
         return np.broadcast_to(self.b, (self.span, B, self.out)).copy()
 
+    def new_past(self, B):
+        """For k = 2 without bias (step_past): x(t - d) @ first tap, one slot per frame of the
+        dilation; zero history."""
+        return np.zeros((self.d, B, self.out), np.float32)
+
+    def step_past(self, past, t, x):
+        """step() for a bias-free two-tap conv: past holds x(t - d) @ W[:, :, 0] at slot t % d."""
+        p = x @ self.wall
+        slot = t % self.d
+        y = p[:, :self.out]
+        y += past[slot]
+        past[slot] = p[:, self.out:]
+        return y
+
     def step(self, ring, t, x):
         """x (B, in) at frame t -> output(t); adds x's share of the next outputs into the ring."""
         p = x @ self.wall
@@ -75,12 +93,18 @@ class TCLSTM:
         half_b = np.concatenate([np.ones(ch), np.full(ch, 0.5)]).astype(np.float32)
         self.in1 = _Conv(t["in1.weight"], t["in1.bias"], 1)
         self.in2 = _Conv(t["in2.weight"], t["in2.bias"], 1)
-        self.dil = [_Conv(t[f"blocks.{b}.dil.weight"], t[f"blocks.{b}.dil.bias"], d, half_b)
+        # dilated convs without their bias: z = dil(h) + cond(c) is all that reads them, so the bias
+        # rides in the control terms (cond_b) and the conv's ring needs no reset to it
+        self.dil = [_Conv(t[f"blocks.{b}.dil.weight"], np.zeros_like(t[f"blocks.{b}.dil.bias"]), d, half_b)
                     for b, d in enumerate(cfg["dilations"])]
         # 1x1 control convs of all blocks side by side: cond (K) -> (nb * 2ch)
         self.cond_w = np.ascontiguousarray(np.concatenate(
             [t[f"blocks.{b}.cond.weight"][:, :, 0].T * half_b for b in range(nb)], axis=1), dtype=np.float32)
-        self.cond_b = np.concatenate([t[f"blocks.{b}.cond.bias"] * half_b for b in range(nb)]).astype(np.float32)
+        self.cond_b = np.concatenate([(t[f"blocks.{b}.cond.bias"] + t[f"blocks.{b}.dil.bias"]) * half_b
+                                      for b in range(nb)]).astype(np.float32)
+        if cfg["res_kernel"] != 2:
+            raise WeightsError(f"res_kernel {cfg['res_kernel']}: the streaming step supports 2 "
+                               "(one past tap per dilated conv)")
         # the gate below is 2 * tanh(a) * sigmoid(b): residual and skip weights take the 1/2
         self.res_w = [np.ascontiguousarray(0.5 * t[f"blocks.{b}.res.weight"][:, :, 0].T, dtype=np.float32)
                       for b in range(nb)]
@@ -188,15 +212,14 @@ class TCLSTM:
     # ---- streaming ----
     def init_state(self, B):
         H = self.H
-        convs = [self.in1, self.in2] + self.dil
-        return {"t": 0, "rings": [c.new_ring(B) for c in convs],
+        return {"t": 0, "rings": [self.in1.new_ring(B), self.in2.new_ring(B)] + [c.new_past(B) for c in self.dil],
                 "xh": [np.zeros((B, self.code + H), np.float32)] +
                       [np.zeros((B, 2 * H), np.float32) for _ in self.lstm[1:]],
                 "c": [np.zeros((B, H), np.float32) for _ in self.lstm],
                 "gates": np.zeros((B, self.nb * self.ch), np.float32)}
 
     def step(self, state, x, cond_t):
-        """One frame for every take. x (B, D) the previous frame, cond_t (B, nb * 2ch) this frame's
+        """One frame for every take. x (B, D) the previous frame, cond_t (B or 1, nb * 2ch) this frame's
         control terms (from cond_terms). Returns mu (B, Dc), log_sigma (B, Dc), contact logits (B, 2)."""
         t = state["t"]
         rings = state["rings"]
@@ -209,7 +232,7 @@ class TCLSTM:
         gates = state["gates"]
         last = self.nb - 1
         for b, conv in enumerate(self.dil):
-            z = conv.step(rings[2 + b], t, h)
+            z = conv.step_past(rings[2 + b], t, h)
             z += cond_t[:, b * ch2:(b + 1) * ch2]
             g = gates[:, b * ch:(b + 1) * ch]
             self._gate(z, g)
