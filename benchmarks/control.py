@@ -4,7 +4,8 @@ random mode over 10 minutes (no NaN, root height and motion energy inside the da
 
     python benchmarks/control.py [--weights PATH] [--takes 3]
 
-Prints tables; asserts nothing. Validation curves need ../shared/data (skipped without it).
+Prints tables; asserts nothing. Validation curves (the held-out dances' own melody lines and the music
+of their songs) need ../shared/data (skipped without it).
 """
 import argparse
 import os
@@ -81,6 +82,17 @@ def main():
             line = d["melody"][:n].astype(np.float64)
             if len(line) > 3 * model.seed_frames:
                 rows.append(("validation dance", d["name"], d["style"]) + r_row(model, d["style"], line, a.takes, variants))
+        # the validation dances' own songs (held out like the dances), from where the dance starts
+        import librosa
+        from training import evaluate
+        for song in sorted({d["song"] for d in seqs if d["valid"] and d["source"] == "tang2018"}):
+            found = evaluate._tang_song_audio(D.DATA_DIR, song)
+            if found is None:
+                continue
+            y, sr = librosa.load(found[1], sr=22050, mono=True, offset=found[2], duration=a.seconds)
+            line = melody.music_melody_line(y, sr, fps)
+            for style in model.styles:
+                rows.append(("music", f"{found[0]} song", style) + r_row(model, style, line, a.takes, variants))
     except Exception as e:  # noqa: BLE001 - the data folder is optional here
         print(f"(validation curves skipped: {e})")
     print(f"melody consistency: Pearson r(requested, generated melody line), {a.seconds:g} s, {a.takes} takes each, "
@@ -91,9 +103,11 @@ def main():
     head = " | ".join(f"{label}: mean r | min r" for label, _, _ in variants)
     print(f"| curve kind | curve | style | {head} |")
     print("|---|---|---|" + "---|---|" * len(variants))
+    kinds = ("drawn", "music", "validation dance")
+    rows.sort(key=lambda r: kinds.index(r[0]))          # stable: songs after the example song
     for kind, name, style, *rs in rows:
         print(f"| {kind} | {name} | {style} | " + " | ".join(f"{v:.2f}" for v in rs) + " |")
-    for kind in ("drawn", "music", "validation dance"):
+    for kind in kinds:
         sel = [r[3:] for r in rows if r[0] == kind]
         if sel:
             cells = " | ".join(f"**{np.mean([x[2 * i] for x in sel]):.2f}** | {np.min([x[2 * i + 1] for x in sel]):.2f}"

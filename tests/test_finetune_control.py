@@ -22,11 +22,12 @@ def test_finetune_runs_resumes_and_exports(tiny_weights_path, tmp_path):
     from training import finetune_control as FT
     from dance_synth_addon.core import synth
     run = str(tmp_path / "ft")
-    args = ["--run-dir", run, "--weights", tiny_weights_path, "--limit-seqs", "6", "--own-batch", "2",
-            "--eval-every", "2", "--max-iterations", "2"]
-    FT.main(args)
+    args = ["--run-dir", run, "--weights", tiny_weights_path, "--limit-seqs", "14", "--own-batch", "2",
+            "--eval-every", "2", "--max-iterations", "2", "--music-share", "1.0"]
+    FT.main(args)    # every controlled take requests a song line (14 sequences reach DANCE_W_15, which has audio)
     r = rows(run)
     assert [x["iteration"] for x in r] == [1, 2]
+    assert all(x["music_takes"] == 2 for x in r), r
     for x in r:
         # the sampled frames rebuilt in torch (mean + spread x the same draws) are the numpy take's
         assert x["torch_numpy_gap"] < 1e-3, x
@@ -41,5 +42,5 @@ def test_finetune_runs_resumes_and_exports(tiny_weights_path, tmp_path):
     FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--export", out])
     m = synth.Model(out)
     ft = m.meta["training"]["finetune_control"]
-    assert ft["iterations"] == 4 and ft["own_batch"] == 2        # the run's settings, not the export command's
+    assert ft["iterations"] == 4 and ft["own_batch"] == 2 and ft["music_share"] == 1.0       # the run's settings, not the export command's
     assert synth.generate("salsa", 1.0, model=m)[0].frames == 30

@@ -15,8 +15,10 @@ benchmarks/RESULTS_control.md). Each step here adds, to train.py's own loss on a
      (mean + spread x the same draws) with gradients;
   3. the loss is the squared difference, in units of the style's melody spread, between the
      request and the melody level of those frames (joint speeds of the melody joints, both
-     Gaussian-smoothed over LEVEL_SIGMA_S so that the step rhythm itself is not penalised).
-Only training-split dances are requested; drawn shapes, music and validation dances stay held out.
+     Gaussian-smoothed over LEVEL_SIGMA_S (--level-sigma) so that the step rhythm itself is not penalised).
+Requests are training-split dances' own lines and (--music-share) the music melody lines of their
+songs, mapped onto the style exactly as at synthesis; drawn shapes, the example song and the
+validation dances and their songs stay held out.
 Progress goes to <run>/finetune.log; checkpoints every few minutes.
 """
 import argparse
@@ -50,10 +52,41 @@ def runtime_model(model, base_tensors, meta):
     return synth.Model(loaded=(weights_tensors(model, base_tensors), meta))
 
 
-def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True):
+def training_songs(seqs, fps):
+    """Music melody lines (model rate) of the Tang songs danced in the training split and in no
+    validation dance, each decoded once -> [line]."""
+    import librosa
+    from training import evaluate
+    held = {d["song"] for d in seqs if d["valid"]}
+    songs = sorted({d["song"] for d in seqs if not d["valid"] and d["source"] == "tang2018"
+                    and d["song"] is not None} - held)
+    out = []
+    for song in songs:
+        found = evaluate._tang_song_audio(data_mod.DATA_DIR, song)
+        if found is not None:
+            y, sr = librosa.load(found[1], sr=22050, mono=True)
+            out.append(melody.music_melody_line(y, sr, fps))
+    return out
+
+
+def music_requests(rt, style, songs, B, share, rng):
+    """Per take, with probability `share`, a window of a random song mapped onto the style as
+    synthesis maps a music line (synth.requested_line); otherwise None."""
+    out = []
+    for _ in range(B):
+        line = songs[int(rng.integers(len(songs)))] if songs and rng.random() < share else None
+        if line is not None and len(line) > WINDOW:
+            s = int(rng.integers(len(line) - WINDOW))
+            line = synth.requested_line(rt, style, line[s:s + WINDOW], WINDOW)
+        out.append(line if line is not None and len(line) == WINDOW else None)
+    return out
+
+
+def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True, music=None):
     """Free-running takes from the windows' seed frames, requesting each window's melody line with its
     swing about the style's mean stretched by a random factor in `stretch` (8 s of a dance spans less
-    of the style's range than a drawn curve, which fit_to_style maps onto its 5th..95th percentiles).
+    of the style's range than a drawn curve, which fit_to_style maps onto its 5th..95th percentiles),
+    or music[b] where given (a requested line in style units, from music_requests).
     control=False: random takes (control off, as synthesis without a melody); the window's own line,
     unstretched, is then only the reference the loss compares with, so random takes keep the data's
     energy rather than drift with the controlled ones.
@@ -70,6 +103,8 @@ def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True):
         X[b, :S] = seqs[i]["x"][s:s + S]
         k = rng.uniform(*stretch) if control else 1.0
         req[b] = np.maximum(mean + (seqs[i]["melody"][s:s + L] - mean) * k, 0.0)
+        if control and music is not None and music[b] is not None:
+            req[b] = music[b]
     req[:, :S] = np.asarray([seqs[i]["melody"][s:s + S] for i, s in wins])   # the seed frames' own level
     loops = [synth.ControlLoop(rt, req[b], synth.CONTROL_GAIN, style) for b in range(B)] if control else []
     noise = synth.SmoothNoise([np.random.default_rng([seed, b]) for b in range(B)], Dc,
@@ -98,7 +133,7 @@ def smooth(x, sigma):
     return F.conv1d(F.pad(x[:, None], (r, r), mode="replicate"), k)[:, 0]
 
 
-def melody_loss(model, rt, X, C, E, req, style):
+def melody_loss(model, rt, X, C, E, req, style, level_sigma_s=LEVEL_SIGMA_S):
     """-> (loss, |torch sample - numpy sample| max, produced/requested level ratio)."""
     S = rt.seed_frames
     Dc = rt.D - 2
@@ -109,7 +144,7 @@ def melody_loss(model, rt, X, C, E, req, style):
     v = sample[..., torch.from_numpy(sp.ravel())].view(*sample.shape[:2], *sp.shape)
     v = v * torch.from_numpy(rt.std[sp]) + torch.from_numpy(rt.mean[sp])
     level = v.norm(dim=-1).sum(-1)                                                   # (B, T') m/s
-    sig = LEVEL_SIGMA_S * rt.fps
+    sig = level_sigma_s * rt.fps
     want = torch.from_numpy(req[:, S:]).float()
     spread = float(rt.melody_stats[style]["std"])
     a, b = smooth(level, sig), smooth(want, sig)
@@ -143,6 +178,10 @@ def main(argv=None):
     ap.add_argument("--own-batch", type=int, default=12)
     ap.add_argument("--random-share", type=float, default=0.0,
                     help="share of steps whose own takes are random (control off), against drift of random mode")
+    ap.add_argument("--level-sigma", type=float, default=LEVEL_SIGMA_S,
+                    help="seconds of smoothing of requested and produced level in the melody loss")
+    ap.add_argument("--music-share", type=float, default=0.0,
+                    help="share of controlled own takes that request a training song's music line")
     ap.add_argument("--eval-every", type=int, default=60, help="iterations between quick r checks")
     ap.add_argument("--export", help="write the fine-tuned weights here and stop")
     ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
@@ -172,9 +211,11 @@ def main(argv=None):
         m2["training"] = dict(meta.get("training", {}))
         run_args = ck["args"] if os.path.exists(ckpt) else vars(a)       # the training run's settings
         m2["training"]["finetune_control"] = {
-            "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": LEVEL_SIGMA_S, "window": WINDOW,
-            **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "random_share")},
+            "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": run_args.get("level_sigma", LEVEL_SIGMA_S), "window": WINDOW,
+            **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "random_share", "music_share")},
             "history_tail": hist[-5:]}
+        if "finetune_control" in meta.get("training", {}):      # started from fine-tuned weights
+            m2["training"]["finetune_control"]["previous"] = meta["training"]["finetune_control"]
         wmod.save(a.export, weights_tensors(model, base_tensors), m2)
         log(f"wrote {a.export} (iteration {it})")
         return
@@ -190,6 +231,9 @@ def main(argv=None):
     cands = {st: [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == st
                   for s in range(0, len(d["x"]) - WINDOW, WINDOW // 2)] for st in cfg.styles}
     styles = [st for st in cfg.styles if cands[st]]
+    songs = training_songs(seqs, cfg.fps) if a.music_share > 0 else []
+    if a.music_share > 0:
+        log(f"{len(songs)} training songs for music requests")
     rng = np.random.default_rng(1000 + it)
     torch.manual_seed(1000 + it)                          # input dropout: repeatable runs
     t_start, last_save = time.time(), time.time()
@@ -221,9 +265,10 @@ def main(argv=None):
         t0 = time.time()
         control = bool(rng.random() >= a.random_share)
         with torch.no_grad():
-            X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)), control=control)
+            music = music_requests(rt, style, songs, len(ow), a.music_share, rng)
+            X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)), control=control, music=music)
         t_own = time.time() - t0
-        l_mel, gap, ratio = melody_loss(model, rt, X, C, E, req, style)
+        l_mel, gap, ratio = melody_loss(model, rt, X, C, E, req, style, a.level_sigma)
         loss = l_data + a.melody_weight * l_mel
         for g in opt.param_groups:
             g["lr"] = a.lr * min(1.0, (it + 1) / 30.0)          # warm-up: Adam's moments start empty
@@ -233,7 +278,8 @@ def main(argv=None):
         opt.step()
         it += 1
         row = {"iteration": it, "nll": parts["nll"], "bce": parts["bce"], "melody": float(l_mel.detach()),
-               "level_ratio": ratio, "style": style, "control": control, "torch_numpy_gap": gap,
+               "level_ratio": ratio, "style": style, "control": control,
+               "music_takes": sum(m is not None for m in music) if control else 0, "torch_numpy_gap": gap,
                "own_take_s": t_own, "minutes": (wall0 + time.time() - t_start) / 60.0}
         if it % a.eval_every == 0:
             model.eval()
