@@ -1,6 +1,5 @@
 """BVH, WAV, MIDI readers: round trips, clear errors, and fuzzing (1,000 mutated or truncated
 inputs each: nothing may raise but the project's own errors)."""
-import os
 import struct
 
 import numpy as np

@@ -1,7 +1,5 @@
 """The weights file: round trip, clear WeightsError for wrong files, fuzzing of loads."""
 import json
-import os
-import zipfile
 
 import numpy as np
 import pytest
@@ -36,6 +34,9 @@ def rewrite(src, dst, edit_meta=None, edit_tensors=None):
     (None, lambda t: t.update({"in1.weight": t["in1.weight"][:, :, :2]}), "in1.weight' has shape"),
     (None, lambda t: t["head.weight"].__setitem__((0, 0), np.nan), "non-finite"),
     (lambda m: m.update(norm_std=[0.0] * len(m["norm_std"])), None, "norm_std must be positive"),
+    (lambda m: m["config"].update(res_kernel=3), lambda t: [t.update({k: np.concatenate([v, v[:, :, :1]], 2)})
+                                                            for k, v in list(t.items()) if k.endswith("dil.weight")],
+     "res_kernel 3"),
 ])
 def test_wrong_files_raise_clear_errors(tmp_path, tiny_weights_path, edit_meta, edit_tensors, msg):
     p = rewrite(tiny_weights_path, str(tmp_path / "bad.npz"), edit_meta, edit_tensors)

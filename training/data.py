@@ -22,8 +22,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from dance_synth_addon.core import bvh, features, melody, quat  # noqa: E402
 from dance_synth_addon.core.errors import BVHError, DataError  # noqa: E402
-from dance_synth_addon.core.skeleton import (JOINT_NAMES, Skeleton, solve_rotations, fk,  # noqa: E402
-                                             EXTRA_LANDMARKS, MELODY_JOINTS)
+from dance_synth_addon.core.skeleton import JOINT_NAMES, Skeleton, solve_rotations, fk  # noqa: E402
 
 DATA_DIR = os.environ.get("DANCE_DATA", os.path.join(ROOT, "..", "shared", "data"))
 CACHE_DIR = os.path.join(ROOT, "cache")

@@ -341,12 +341,12 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
             eps = noise.next()
             if loop is not None:
                 eps *= loop.noise_gain
-            x = np.exp(ls)                  # mu + temperature * sigma * eps, in place
+            frame = np.exp(ls)              # mu + temperature * sigma * eps, in place
             if temperature != 1.0:
-                x *= temperature
-            x *= eps
-            x += mu
-            X[:, t, :Dc] = x
+                frame *= temperature
+            frame *= eps
+            frame += mu
+            X[:, t, :Dc] = frame
             np.greater(lg, 0, out=X[:, t, Dc:])
         if t % 64 == 0:
             yield t / T  # a generator: the modal operator steps it and can stop it

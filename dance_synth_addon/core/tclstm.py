@@ -16,8 +16,6 @@ sigmoid(x) = (1 + tanh(x / 2)) / 2, the 1/2 inside folded into the weights that 
 """
 import numpy as np
 
-from .errors import WeightsError
-
 
 class _Conv:
     """Causal conv: torch weight (out, in, k); output(t) = b + sum_i W[:, :, i] x(t - (k-1-i) d).
@@ -83,6 +81,7 @@ class TCLSTM:
     """Numpy TC-LSTM from a weights dict (torch state_dict names) and its config dict."""
 
     def __init__(self, tensors, cfg):
+        """tensors/cfg as weights.validate accepts them (res_kernel 2: step_past)."""
         self.cfg = cfg
         t = tensors
         ch = cfg["channels"]
@@ -102,9 +101,6 @@ class TCLSTM:
             [t[f"blocks.{b}.cond.weight"][:, :, 0].T * half_b for b in range(nb)], axis=1), dtype=np.float32)
         self.cond_b = np.concatenate([(t[f"blocks.{b}.cond.bias"] + t[f"blocks.{b}.dil.bias"]) * half_b
                                       for b in range(nb)]).astype(np.float32)
-        if cfg["res_kernel"] != 2:
-            raise WeightsError(f"res_kernel {cfg['res_kernel']}: the streaming step supports 2 "
-                               "(one past tap per dilated conv)")
         # the gate below is 2 * tanh(a) * sigmoid(b): residual and skip weights take the 1/2
         self.res_w = [np.ascontiguousarray(0.5 * t[f"blocks.{b}.res.weight"][:, :, 0].T, dtype=np.float32)
                       for b in range(nb)]

@@ -52,6 +52,8 @@ def validate(tensors, meta, name="weights"):
         shapes = expected_shapes(cfg, D, len(meta["styles"]))
     except (KeyError, TypeError, ValueError) as e:
         raise WeightsError(f"{name}: meta is incomplete ({e!r})") from None
+    if cfg["res_kernel"] != 2:     # the streaming step keeps one past tap per dilated conv
+        raise WeightsError(f"{name}: res_kernel {cfg['res_kernel']!r}; this add-on's runtime supports 2")
     if meta["feature_layout"] != layout(J):
         raise WeightsError(f"{name}: feature layout differs from this add-on's")
     for key, shape in shapes.items():
