@@ -194,14 +194,17 @@ def main(argv=None):
         log_f.write(msg + "\n")
         log_f.flush()
 
+    ckpt = os.path.join(a.run_dir, "last.pt")
+    ck = torch.load(ckpt, map_location="cpu", weights_only=False) if os.path.exists(ckpt) else None
+    if ck is not None and ck["args"]["weights"] != a.weights:
+        log(f"the run started from {ck['args']['weights']}: using it, not {a.weights}")
+        a.weights = ck["args"]["weights"]        # a resume or export continues the run's own base
     base_tensors, meta = wmod.load(a.weights)
     model = from_weights(base_tensors, meta).train()
     cfg = model.cfg
     opt = torch.optim.Adam(model.parameters(), lr=a.lr)
-    ckpt = os.path.join(a.run_dir, "last.pt")
     it, hist, wall0 = 0, [], 0.0
-    if os.path.exists(ckpt):
-        ck = torch.load(ckpt, map_location="cpu", weights_only=False)
+    if ck is not None:
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         it, hist, wall0 = ck["iteration"], ck["history"], ck["wall_seconds"]
@@ -209,7 +212,7 @@ def main(argv=None):
     if a.export:
         m2 = dict(meta)
         m2["training"] = dict(meta.get("training", {}))
-        run_args = ck["args"] if os.path.exists(ckpt) else vars(a)       # the training run's settings
+        run_args = ck["args"] if ck is not None else vars(a)       # the training run's settings
         m2["training"]["finetune_control"] = {
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": run_args.get("level_sigma", LEVEL_SIGMA_S), "window": WINDOW,
             **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "random_share", "music_share")},
