@@ -33,8 +33,7 @@ def matmul_floor(model, n):
     """Seconds for only the step's matrix products (each weight matrix times a vector), n times:
     the memory-bandwidth floor of a step, whatever numpy does around them."""
     net = model.net
-    ws = [net.in1.wall, net.in2.wall] + [c.wall for c in net.dil] + net.res_w[:-1] + [net.skip_w] + \
-         [w for w, _ in net.lstm] + [net.head_w]
+    ws = net.matrices()
     xs = [np.ones((1, w.shape[0]), np.float32) for w in ws]
     t0 = time.perf_counter()
     for _ in range(n):

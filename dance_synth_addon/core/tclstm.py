@@ -1,18 +1,23 @@
 """TC-LSTM inference in numpy, streaming: each new frame costs O(1) in the sequence length.
 
-Every causal convolution multiplies its new input by all its taps at once and keeps a ring of
-the partial sums that later frames will need ((k-1)*d + 1 slots; the two-tap dilated convs keep
-only x(t') @ first tap for the last d frames, their bias riding in the control terms); the LSTM
-keeps (h, c).
+Every causal convolution keeps the products of its last inputs with all its taps (a ring of
+(k-1)*d + 1 frames); the LSTM keeps (h, c). The dilated two-tap convs of all blocks share one
+ring of max(dilation) slots, in which frame t finds every block's past-tap term already summed
+(the slot is written d frames earlier), so one add joins them with the frame's control terms.
 Several takes run together as a batch (B). The torch twin is training/model.py;
 tests/test_parity.py checks both agree, and that streaming equals the full-sequence evaluation
-here (`forward_sequence`).
+here (`forward_sequence`, which keeps the plain structure the folds below are checked against).
 
-Speed (benchmarks/inference.py): a step is ~30 matrix products over 12 MB of weights, so it is
+Speed (benchmarks/inference.py): a step is 25 matrix products over 12 MB of weights, so it is
 bound by memory bandwidth, and every other numpy call is overhead. Hence the weights are stored
-pre-arranged, with exact power-of-two scalings: every logistic is computed as
-sigmoid(x) = (1 + tanh(x / 2)) / 2, the 1/2 inside folded into the weights that make x and the
-1/2 outside into the weights that read the gate, so each gated unit costs one tanh.
+pre-arranged, with exact power-of-two scalings and the biases folded where that saves a call:
+- every logistic is computed as sigmoid(x) = (1 + tanh(x / 2)) / 2, the 1/2 inside folded into
+  the weights that make x and the 1/2 outside into the weights that read the gate, so each gated
+  unit costs one tanh;
+- the residual biases reach the dilated convs only through linear maps, so they ride in the
+  control terms (and in the ring's zero history, which must not see them);
+- the skip, LSTM and head biases are weight rows read by a constant 1 in the input buffer;
+- all buffers and their views are made once per batch (init_state), so a step allocates little.
 """
 import numpy as np
 
@@ -20,8 +25,8 @@ import numpy as np
 class _Conv:
     """Causal conv: torch weight (out, in, k); output(t) = b + sum_i W[:, :, i] x(t - (k-1-i) d).
 
-    `wall` (in, k*out) holds the taps by how far ahead they act: block j of columns is the tap
-    that x(t) contributes to output(t + j*d)."""
+    `wall` (in, k*out) holds the taps by how far back they reach: block j of columns is the tap
+    that reads x(t - j*d)."""
 
     def __init__(self, w, b, dilation, out_scale=None):
         w = np.asarray(w, np.float32)
@@ -47,55 +52,48 @@ class _Conv:
         return out
 
     def new_ring(self, B):
-        """Partial sums of outputs still to come, one slot per frame in the span; start at the bias
-        (zero history)."""
-        return np.broadcast_to(self.b, (self.span, B, self.out)).copy()
+        """Products of the last `span` inputs with all taps, zero history; with, per slot, the
+        views of its tap blocks."""
+        ring = np.zeros((self.span, B, self.k * self.out), np.float32)
+        o = self.out
+        views = [[ring[s][:, j * o:(j + 1) * o] for j in range(self.k)] for s in range(self.span)]
+        return ring, views
 
-    def new_past(self, B):
-        """For k = 2 without bias (step_past): x(t - d) @ first tap, one slot per frame of the
-        dilation; zero history."""
-        return np.zeros((self.d, B, self.out), np.float32)
-
-    def step_past(self, past, t, x):
-        """step() for a bias-free two-tap conv: past holds x(t - d) @ W[:, :, 0] at slot t % d."""
-        p = x @ self.wall
-        slot = t % self.d
-        y = p[:, :self.out]
-        y += past[slot]
-        past[slot] = p[:, self.out:]
-        return y
-
-    def step(self, ring, t, x):
-        """x (B, in) at frame t -> output(t); adds x's share of the next outputs into the ring."""
-        p = x @ self.wall
-        o, s = self.out, self.span
-        slot = t % s
-        y = p[:, :o] + ring[slot]
-        ring[slot] = self.b                     # this slot next holds frame t + span
+    def step(self, ring, t, x, out):
+        """x (B, in) at frame t -> output(t) written into out (B, out)."""
+        ring, views = ring
+        s = self.span
+        np.matmul(x, self.wall, out=ring[t % s])
+        np.add(views[t % s][0], self.b, out=out)
         for j in range(1, self.k):
-            ring[(t + j * self.d) % s] += p[:, j * o:(j + 1) * o]
-        return y
+            out += views[(t - j * self.d) % s][j]
+        return out
+
+
+class _Stream:
+    """The streaming state of a batch: rings, LSTM state, work buffers and their views."""
 
 
 class TCLSTM:
     """Numpy TC-LSTM from a weights dict (torch state_dict names) and its config dict."""
 
     def __init__(self, tensors, cfg):
-        """tensors/cfg as weights.validate accepts them (res_kernel 2: step_past)."""
+        """tensors/cfg as weights.validate accepts them (res_kernel 2: one past tap per block)."""
         self.cfg = cfg
         t = tensors
         ch = cfg["channels"]
         self.ch = ch
         nb = len(cfg["dilations"])
         self.nb = nb
+        self.dilations = [int(d) for d in cfg["dilations"]]
         # gated units tanh(a) * sigmoid(b): b's rows halved so one tanh serves both halves
         half_b = np.concatenate([np.ones(ch), np.full(ch, 0.5)]).astype(np.float32)
         self.in1 = _Conv(t["in1.weight"], t["in1.bias"], 1)
         self.in2 = _Conv(t["in2.weight"], t["in2.bias"], 1)
         # dilated convs without their bias: z = dil(h) + cond(c) is all that reads them, so the bias
-        # rides in the control terms (cond_b) and the conv's ring needs no reset to it
+        # rides in the control terms
         self.dil = [_Conv(t[f"blocks.{b}.dil.weight"], np.zeros_like(t[f"blocks.{b}.dil.bias"]), d, half_b)
-                    for b, d in enumerate(cfg["dilations"])]
+                    for b, d in enumerate(self.dilations)]
         # 1x1 control convs of all blocks side by side: cond (K) -> (nb * 2ch)
         self.cond_w = np.ascontiguousarray(np.concatenate(
             [t[f"blocks.{b}.cond.weight"][:, :, 0].T * half_b for b in range(nb)], axis=1), dtype=np.float32)
@@ -105,141 +103,179 @@ class TCLSTM:
         self.res_w = [np.ascontiguousarray(0.5 * t[f"blocks.{b}.res.weight"][:, :, 0].T, dtype=np.float32)
                       for b in range(nb)]
         self.res_b = [np.asarray(t[f"blocks.{b}.res.bias"], np.float32) for b in range(nb)]
-        # skip outputs are only summed: one matmul over the concatenated gates
-        self.skip_w = np.ascontiguousarray(np.concatenate(
-            [0.5 * t[f"blocks.{b}.skip.weight"][:, :, 0].T for b in range(nb)], axis=0), dtype=np.float32)
+        # streaming folds the residual biases: block b reads h' + C_b, C_b the sum of the biases
+        # before it, so C_b @ (both taps) joins its control terms, and its zero history (frames
+        # t < d, where the past tap reads nothing) starts at -C_b @ past tap
+        cum = np.cumsum([np.zeros(ch, np.float64)] + [r.astype(np.float64) for r in self.res_b[:-1]], axis=0)
+        fold, self.past_init = [], []
+        for b, conv in enumerate(self.dil):
+            w = conv.wall.astype(np.float64)
+            fold.append(cum[b] @ (w[:, :2 * ch] + w[:, 2 * ch:]))
+            self.past_init.append((-cum[b] @ w[:, 2 * ch:]).astype(np.float32))
+        self.cond_b_stream = (self.cond_b + np.concatenate(fold)).astype(np.float32)
+        # skip outputs are only summed: one matmul over the concatenated gates and a constant 1
+        skip_w = np.concatenate([0.5 * t[f"blocks.{b}.skip.weight"][:, :, 0].T for b in range(nb)], axis=0)
         self.skip_b = np.sum([t[f"blocks.{b}.skip.bias"] for b in range(nb)], axis=0).astype(np.float32)
+        self.skip_w = np.ascontiguousarray(np.concatenate([skip_w, self.skip_b[None]]), dtype=np.float32)
         H = cfg["lstm_hidden"]
         self.H = H
-        # LSTM gates i, f, g, o: i, f, o halved (logistic via tanh); input and recurrent weights
-        # stacked for one matmul over [x, h]. Each layer's h is kept doubled (2h = (1 + tanh) tanh(c)),
-        # so whatever reads h takes a 1/2.
-        half_g = np.concatenate([np.full(2 * H, 0.5), np.ones(H), np.full(H, 0.5)]).astype(np.float32)
+        self.code = t["lstm.weight_ih_l0"].shape[1]
+        L = cfg["lstm_layers"]
+        # LSTM: one buffer z = [1, m, 1, h_0, 1, h_1, ...]; layer 0 reads [1, m, 1, h_0], layer l
+        # [h_(l-1), 1, h_l], the head [1, h_last], each bias the row under a 1. Gates reordered
+        # i, f, o, g, the logistic ones halved (one tanh, then one +1 over 3H). Each h is kept
+        # doubled (2h = (1 + tanh) tanh(c)), so whatever reads h takes a 1/2.
+        order = np.concatenate([np.arange(0, 2 * H), np.arange(3 * H, 4 * H), np.arange(2 * H, 3 * H)])
+        half_g = np.concatenate([np.full(3 * H, 0.5), np.ones(H)])
+        self.h_at = [1 + self.code + l * (H + 1) + 1 for l in range(L)]   # where h_l starts in z
         self.lstm = []
-        for layer in range(cfg["lstm_layers"]):
+        for layer in range(L):
             wih = t[f"lstm.weight_ih_l{layer}"].T * (0.5 if layer > 0 else 1.0)
             whh = 0.5 * t[f"lstm.weight_hh_l{layer}"].T
-            w = np.concatenate([wih, whh], axis=0) * half_g
-            b = (t[f"lstm.bias_ih_l{layer}"] + t[f"lstm.bias_hh_l{layer}"]) * half_g
-            self.lstm.append((np.ascontiguousarray(w, dtype=np.float32), b.astype(np.float32)))
-        self.code = t["lstm.weight_ih_l0"].shape[1]
-        self.head_w = np.ascontiguousarray(0.5 * t["head.weight"].T, dtype=np.float32)
-        self.head_b = np.asarray(t["head.bias"], np.float32)
+            b = (t[f"lstm.bias_ih_l{layer}"] + t[f"lstm.bias_hh_l{layer}"])[None]
+            if layer == 0:
+                rows = [b, wih, np.zeros_like(b), whh]
+            else:
+                rows = [wih, b, whh]
+            w = np.concatenate(rows, axis=0)[:, order] * half_g
+            self.lstm.append(np.ascontiguousarray(w, dtype=np.float32))
+        self.head_w = np.ascontiguousarray(np.concatenate([t["head.bias"][None], 0.5 * t["head.weight"].T]),
+                                           dtype=np.float32)
         self.D = t["in1.weight"].shape[1]
         self.Dc = self.D - 2
         self.cond_dim = t["blocks.0.cond.weight"].shape[1]
         self.ls_min = np.float32(cfg["log_sigma_min"])
         self.ls_max = np.float32(cfg["log_sigma_max"])
 
+    def matrices(self):
+        """The weight matrices one step multiplies by (benchmarks/inference.py: the bandwidth floor)."""
+        return [self.in1.wall, self.in2.wall] + [c.wall for c in self.dil] + self.res_w[:-1] + \
+            [self.skip_w] + self.lstm + [self.head_w]
+
     # ---- conditioning: known in advance for the whole dance, so computed in one batch ----
     def cond_terms(self, cond):
-        """cond (..., K) -> (..., nb * 2ch): the 1x1 control convs of every block, side by side."""
-        return cond @ self.cond_w + self.cond_b
+        """cond (..., K) -> (..., nb * 2ch): the 1x1 control convs of every block side by side, as
+        step() takes them (with the folded residual biases)."""
+        return cond @ self.cond_w + self.cond_b_stream
 
     def cond_rows(self, rows):
         """The control-conv weights of input rows `rows` (a slice), for terms added per frame."""
         return self.cond_w[rows]
 
-    def _head(self, y2):
-        """y2 = 2 * the last LSTM output."""
-        out = y2 @ self.head_w + self.head_b
+    def _head(self, zh):
+        """zh = [1, 2 * the last LSTM output]."""
+        out = zh @ self.head_w
         Dc = self.Dc
-        ls = np.minimum(np.maximum(out[..., Dc:2 * Dc], self.ls_min), self.ls_max)
+        ls = out[..., Dc:2 * Dc]
+        np.maximum(ls, self.ls_min, out=ls)
+        np.minimum(ls, self.ls_max, out=ls)
         return out[..., :Dc], ls, out[..., 2 * Dc:]
 
-    def _gate(self, z, out):
-        """z (halved sigmoid half) -> out = 2 tanh(a) sigmoid(b)."""
-        ch = self.ch
-        np.tanh(z, out=z)
-        np.multiply(z[..., :ch], z[..., ch:] + 1.0, out=out)
-
-    def _lstm_cell(self, xh, c, layer):
-        """xh (B, in + H) = [input, 2h]; c updated in place; returns 2h."""
-        w, b = self.lstm[layer]
-        H = self.H
-        g = xh @ w
-        g += b
-        np.tanh(g, out=g)
-        # c' = sigmoid(f) c + sigmoid(i) tanh(g) = ((1 + tf) c + (1 + ti) tg) / 2
-        c *= g[:, H:2 * H] + 1.0
-        ig = g[:, :H] + 1.0
-        ig *= g[:, 2 * H:3 * H]
-        c += ig
-        c *= 0.5
-        h2 = np.tanh(c)
-        h2 *= g[:, 3 * H:] + 1.0
-        return h2
+    def _lstm_layers(self, s):
+        """One frame through the LSTM stack; s.z[:, 1:1 + code] holds its input. h_l and c_l are
+        updated in place."""
+        for w, x, g, (gi, gf, go, gg, g3), c, h in zip(self.lstm, s.lstm_in, s.g, s.gv, s.c, s.hv):
+            np.matmul(x, w, out=g)
+            np.tanh(g, out=g)
+            g3 += 1.0
+            # c' = sigmoid(f) c + sigmoid(i) tanh(g) = ((1 + tf) c + (1 + ti) tg) / 2
+            c *= gf
+            np.multiply(gi, gg, out=s.tmp)
+            c += s.tmp
+            c *= 0.5
+            np.tanh(c, out=h)
+            h *= go
 
     # ---- full-sequence evaluation (reference for the streaming path and for teacher forcing) ----
     def forward_sequence(self, x, cond):
-        """x (B, T, D) with frame t-1 at step t, cond (B, T, K) -> mu, log_sigma, contact logits."""
+        """x (B, T, D) with frame t-1 at step t, cond (B, T, K) -> mu, log_sigma, contact logits.
+        The encoder as the torch model computes it (biases where they are); the LSTM as streaming."""
         x = x.astype(np.float32)
         B, T = x.shape[:2]
         h = np.maximum(self.in1.full(x), 0)
         h = np.maximum(self.in2.full(h), 0)
-        ct = self.cond_terms(cond.astype(np.float32))
+        ct = cond.astype(np.float32) @ self.cond_w + self.cond_b
         ch2 = 2 * self.ch
         gates = np.zeros((B, T, self.nb * self.ch), np.float32)
         for b in range(self.nb):
             z = self.dil[b].full(h) + ct[..., b * ch2:(b + 1) * ch2]
-            g = gates[..., b * self.ch:(b + 1) * self.ch]
-            self._gate(z, g)
-            h = h + g @ self.res_w[b] + self.res_b[b]
-        m = np.maximum(gates @ self.skip_w + self.skip_b, 0)
-        H = self.H
-        st = self.init_state(B)
-        xh, cs = st["xh"], st["c"]
-        ys = np.zeros((B, T, H), np.float32)
+            np.tanh(z, out=z)
+            gates[..., b * self.ch:(b + 1) * self.ch] = z[..., :self.ch] * (z[..., self.ch:] + 1.0)
+            h = h + gates[..., b * self.ch:(b + 1) * self.ch] @ self.res_w[b] + self.res_b[b]
+        m = np.maximum(gates @ self.skip_w[:-1] + self.skip_b, 0)
+        s = self.init_state(B)
+        zh = np.zeros((B, T, 1 + self.H), np.float32)
         for t in range(T):
-            xh[0][:, :self.code] = m[:, t]
-            ys[:, t] = self._lstm_layers(xh, cs)
-        return self._head(ys)
-
-    def _lstm_layers(self, xh, cs):
-        """One frame through the LSTM stack; xh[l][:, :in] holds layer l's input. Returns 2h."""
-        H = self.H
-        for layer in range(len(self.lstm)):
-            h2 = self._lstm_cell(xh[layer], cs[layer], layer)
-            xh[layer][:, -H:] = h2                 # recurrent input of the next frame
-            if layer + 1 < len(self.lstm):
-                xh[layer + 1][:, :H] = h2
-        return h2
+            s.m[...] = m[:, t]
+            self._lstm_layers(s)
+            zh[:, t] = s.head_in
+        return self._head(zh)
 
     # ---- streaming ----
     def init_state(self, B):
-        H = self.H
-        return {"t": 0, "rings": [self.in1.new_ring(B), self.in2.new_ring(B)] + [c.new_past(B) for c in self.dil],
-                "xh": [np.zeros((B, self.code + H), np.float32)] +
-                      [np.zeros((B, 2 * H), np.float32) for _ in self.lstm[1:]],
-                "c": [np.zeros((B, H), np.float32) for _ in self.lstm],
-                "gates": np.zeros((B, self.nb * self.ch), np.float32)}
+        """A new batch of B takes at frame 0 (zero history)."""
+        s = _Stream()
+        s.t = 0
+        ch, H, nb = self.ch, self.H, self.nb
+        s.in_rings = [self.in1.new_ring(B), self.in2.new_ring(B)]
+        s.h1 = np.zeros((B, self.in1.out), np.float32)
+        s.h = np.zeros((B, ch), np.float32)                   # the residual stream (without its biases)
+        S = max(self.dilations)
+        s.R = np.zeros((S, B, nb * 2 * ch), np.float32)       # past-tap terms by the frame that reads them
+        for b, d in enumerate(self.dilations):
+            s.R[:d, :, b * 2 * ch:(b + 1) * 2 * ch] = self.past_init[b]
+        s.acc = np.zeros((B, nb * 2 * ch), np.float32)
+        s.p = np.zeros((B, 4 * ch), np.float32)
+        s.r = np.zeros((B, ch), np.float32)
+        s.gates = np.ones((B, nb * ch + 1), np.float32)       # the last column stays 1 (skip bias)
+        s.blocks = []
+        for b, d in enumerate(self.dilations):
+            zb = s.acc[:, b * 2 * ch:(b + 1) * 2 * ch]
+            past = [s.R[k][:, b * 2 * ch:(b + 1) * 2 * ch] for k in range(S)]
+            s.blocks.append((self.dil[b].wall, zb, zb[:, :ch], zb[:, ch:], s.gates[:, b * ch:(b + 1) * ch],
+                             self.res_w[b] if b < nb - 1 else None, past, d))
+        s.p_now, s.p_past = s.p[:, :2 * ch], s.p[:, 2 * ch:]
+        L = len(self.lstm)
+        s.z = np.zeros((B, self.h_at[-1] + H), np.float32)
+        s.z[:, 0] = 1.0
+        for a in self.h_at:
+            s.z[:, a - 1] = 1.0
+        s.m = s.z[:, 1:1 + self.code]
+        s.lstm_in = [s.z[:, :self.h_at[0] + H]] + [s.z[:, self.h_at[l - 1]:self.h_at[l] + H] for l in range(1, L)]
+        s.hv = [s.z[:, a:a + H] for a in self.h_at]
+        s.head_in = s.z[:, self.h_at[-1] - 1:]
+        s.g = [np.zeros((B, 4 * H), np.float32) for _ in range(L)]
+        s.gv = [(g[:, :H], g[:, H:2 * H], g[:, 2 * H:3 * H], g[:, 3 * H:], g[:, :3 * H]) for g in s.g]
+        s.c = [np.zeros((B, H), np.float32) for _ in range(L)]
+        s.tmp = np.zeros((B, H), np.float32)
+        return s
 
-    def step(self, state, x, cond_t):
+    def step(self, s, x, cond_t):
         """One frame for every take. x (B, D) the previous frame, cond_t (B or 1, nb * 2ch) this frame's
-        control terms (from cond_terms). Returns mu (B, Dc), log_sigma (B, Dc), contact logits (B, 2)."""
-        t = state["t"]
-        rings = state["rings"]
+        control terms (from cond_terms). Returns mu (B, Dc), log_sigma (B, Dc), contact logits (B, 2),
+        new arrays."""
+        t = s.t
         x = np.asarray(x, np.float32)
-        h = self.in1.step(rings[0], t, x)
+        h1, h = s.h1, s.h
+        self.in1.step(s.in_rings[0], t, x, h1)
+        np.maximum(h1, 0, out=h1)
+        self.in2.step(s.in_rings[1], t, h1, h)
         np.maximum(h, 0, out=h)
-        h = self.in2.step(rings[1], t, h)
-        np.maximum(h, 0, out=h)
-        ch, ch2 = self.ch, 2 * self.ch
-        gates = state["gates"]
-        last = self.nb - 1
-        for b, conv in enumerate(self.dil):
-            z = conv.step_past(rings[2 + b], t, h)
-            z += cond_t[:, b * ch2:(b + 1) * ch2]
-            g = gates[:, b * ch:(b + 1) * ch]
-            self._gate(z, g)
-            if b < last:  # the last residual output feeds nothing
-                h = h + g @ self.res_w[b]
-                h += self.res_b[b]
-        xh0 = state["xh"][0]
-        m = xh0[:, :self.code]
-        m[...] = gates @ self.skip_w
-        m += self.skip_b
-        np.maximum(m, 0, out=m)
-        y2 = self._lstm_layers(state["xh"], state["c"])
-        state["t"] = t + 1
-        return self._head(y2)
+        S = s.R.shape[0]
+        np.add(s.R[t % S], cond_t, out=s.acc)
+        p, p_now, p_past, r = s.p, s.p_now, s.p_past, s.r
+        for wall, z, za, zb, g, res_w, past, d in s.blocks:
+            np.matmul(h, wall, out=p)
+            z += p_now
+            np.copyto(past[(t + d) % S], p_past)
+            np.tanh(z, out=z)
+            zb += 1.0
+            np.multiply(za, zb, out=g)
+            if res_w is not None:  # the last residual output feeds nothing
+                np.matmul(g, res_w, out=r)
+                h += r
+        np.matmul(s.gates, self.skip_w, out=s.m)
+        np.maximum(s.m, 0, out=s.m)
+        self._lstm_layers(s)
+        s.t = t + 1
+        return self._head(s.head_in)
