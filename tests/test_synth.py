@@ -57,13 +57,35 @@ def test_control_loop_gain_zero_is_the_open_loop_trend(tiny_model):
     from dance_synth_addon.core import melody
     target = np.sin(np.linspace(0, 6, 90)) + 3.0
     loop = synth.ControlLoop(tiny_model, target, 0.0, tiny_model.styles[0])
-    zero = np.zeros((2, loop.w.shape[1]), np.float32)
-    out = loop.add(zero, 40, np.zeros((2, tiny_model.D), np.float32))
-    want = (melody.control_signal(target, tiny_model.fps)[40] / tiny_model.control_scale) @ loop.w
-    assert np.allclose(out, want[None], atol=1e-5)
+    sig = loop.signal(40, np.zeros((2, tiny_model.D), np.float32))
+    want = melody.control_signal(target, tiny_model.fps)[40] / tiny_model.control_scale
+    assert np.allclose(sig, want[None], atol=1e-6)
+    assert np.allclose(loop.open_loop()[40], want)
     assert np.all(loop.noise_gain == 1.0)          # open loop samples at the user's temperature
     with pytest.raises(InputError, match="gain"):
         synth.ControlLoop(tiny_model, target, -1.0, tiny_model.styles[0])
+
+
+def test_control_loop_add_equals_its_signal_through_the_control_convs(tiny_model):
+    """generate()'s path (open-loop trend in the precomputed terms, feedback added per frame) gives
+    the terms of the melody inputs signal() defines, frame after frame as the level moves."""
+    net = tiny_model.net
+    rng = np.random.default_rng(1)
+    target = np.abs(rng.normal(3.0, 1.0, 120))
+    fast, ref = (synth.ControlLoop(tiny_model, target, 4.0, tiny_model.styles[0]) for _ in range(2))
+    P = fast.P
+    static = rng.normal(size=(120, net.cond_dim)).astype(np.float32)
+    static[:, :P] = 0.0
+    with_trend = static.copy()
+    with_trend[:, :P] = fast.open_loop()
+    for t in range(25, 60):
+        frames = rng.normal(size=(3, tiny_model.D)).astype(np.float32)
+        got = fast.add(net.cond_terms(with_trend[t])[None], t, frames)
+        c = np.repeat(static[t][None], 3, axis=0)
+        c[:, :P] = ref.signal(t, frames)
+        want = net.cond_terms(c)
+        assert np.allclose(got, want, atol=1e-4 * (1 + np.abs(want).max())), t
+        assert np.array_equal(fast.noise_gain, ref.noise_gain)
 
 
 def test_control_loop_widens_sampling_of_a_slow_take_and_narrows_a_fast_one(tiny_model):
@@ -73,7 +95,7 @@ def test_control_loop_widens_sampling_of_a_slow_take_and_narrows_a_fast_one(tiny
     frames = np.zeros((3, tiny_model.D), np.float32)
     frames[:, loop.sp] = -loop.sp_mean / loop.sp_std   # every melody joint at rest ...
     frames[:, loop.sp[0, 0]] = (speed - loop.sp_mean[0, 0]) / loop.sp_std[0, 0]   # ... but the first, along x
-    loop.add(np.zeros((3, loop.w.shape[1]), np.float32), 40, frames)
+    loop.add(np.zeros((3, loop.w_feedback.shape[0]), np.float32), 40, frames)
     g = loop.noise_gain[:, 0]
     assert g[0] > 1.0 and abs(g[1] - 1.0) < 1e-3 and g[2] == synth.NOISE_RANGE[0], g
     assert np.all((g >= synth.NOISE_RANGE[0]) & (g <= synth.NOISE_RANGE[1]))

@@ -225,7 +225,9 @@ class ControlLoop:
         self.scale = model.control_scale
         self.start = model.seed_frames
         self.P = self.trend.shape[1]
-        self.w = model.net.cond_rows(slice(0, self.P))                       # melody rows of the 1x1 convs
+        w = model.net.cond_rows(slice(0, self.P))                           # melody rows of the 1x1 convs
+        # the feedback is the same error on every trend point: its terms are error * this row
+        self.w_feedback = ((self.gain / self.scale) * w.sum(axis=0, dtype=np.float64)).astype(np.float32)
         sp = features.melody_speed_index(model.skel)                         # (M, 3) vel dims
         self.sp, self.sp_mean, self.sp_std = sp, model.mean[sp], model.std[sp]
         self.alpha = 1.0 - np.exp(-1.0 / (LEVEL_TAU_S * model.fps))
@@ -235,21 +237,38 @@ class ControlLoop:
         self.level = None
         self.noise_gain = None
 
-    def signal(self, t, prev_frame):
-        """The melody inputs (K, P) of the control for frame t, in the model's units; prev_frame (K, D)
-        is the last normalised frame (seed or sampled), whose joint speeds update the level.
-        Also sets noise_gain (K, 1), the factor on the sampling spread of frame t."""
-        v = prev_frame[:, self.sp] * self.sp_std + self.sp_mean
-        inst = np.sqrt((v * v).sum(-1)).sum(-1)        # joint speeds summed (np.linalg.norm, fewer calls)
+    def open_loop(self):
+        """(T, P) the requested trend in the model's units: the part of the melody inputs known in
+        advance, which generate() puts into the precomputed conditioning (see add)."""
+        return self.trend / self.scale
+
+    def _error(self, t, prev_frame):
+        """Requested minus own level (K,) at frame t (0 in the seed frames); updates the level from
+        prev_frame (K, D), the last normalised frame, and sets noise_gain (K, 1)."""
+        v = prev_frame[:, self.sp] * self.sp_std
+        v += self.sp_mean
+        v *= v
+        inst = np.sqrt(v.sum(-1)).sum(-1)              # joint speeds summed (np.linalg.norm, fewer calls)
         self.level = inst if self.level is None else self.level + self.alpha * (inst - self.level)
         error = self.target[t] - self.level if t >= self.start else np.zeros_like(self.level)
         gain = np.minimum(np.maximum(np.exp(self.noise_k * error), NOISE_RANGE[0]), NOISE_RANGE[1])
         self.noise_gain = gain.astype(np.float32)[:, None]
+        return error
+
+    def signal(self, t, prev_frame):
+        """The melody inputs (K, P) of the control for frame t, in the model's units; prev_frame (K, D)
+        is the last normalised frame (seed or sampled), whose joint speeds update the level.
+        Also sets noise_gain (K, 1), the factor on the sampling spread of frame t."""
+        error = self._error(t, prev_frame)
         return ((self.trend[t][None] + self.gain * error[:, None]) / self.scale).astype(np.float32)
 
     def add(self, cond_t, t, prev_frame):
-        """cond_t (the conditioning terms of frame t, net.cond_terms) plus its melody control."""
-        return cond_t + self.signal(t, prev_frame) @ self.w
+        """cond_t, the conditioning terms of frame t (net.cond_terms) with open_loop() already in
+        their melody inputs, plus the feedback: the same terms as signal() would give, two calls
+        instead of a matrix product."""
+        fb = self._error(t, prev_frame).astype(np.float32)[:, None] * self.w_feedback
+        fb += cond_t
+        return fb
 
 
 def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
@@ -311,8 +330,8 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
             raise InputError(f"the weights carry no seed clips for {style!r}; pass a seed motion")
         for k in range(K):
             X[k, :S] = (clips[int(rngs[k].integers(len(clips)))] - model.mean) / model.std
-    # control: the static part (control flag, style) is precomputed; the melody part is built per
-    # frame, closed-loop (see ControlLoop)
+    # control: the parts known in advance (requested trend, control flag, style) are precomputed;
+    # the melody feedback is added per frame, closed-loop (see ControlLoop)
     on = 1.0 if melody is not None else 0.0
     target = requested_line(model, style, melody, T) if melody is not None else None
     loop = ControlLoop(model, target, CONTROL_GAIN if control_gain is None else control_gain, style,
@@ -321,8 +340,8 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
     onehot = np.zeros(len(model.styles))
     onehot[si] = 1.0
     P = model.cfg["control_points"]
-    cond_all = np.concatenate([np.zeros((T, P)), np.full((T, 1), on), np.broadcast_to(onehot, (T, len(onehot)))],
-                              axis=1).astype(np.float32)
+    cond_all = np.concatenate([loop.open_loop() if loop is not None else np.zeros((T, P)), np.full((T, 1), on),
+                               np.broadcast_to(onehot, (T, len(onehot)))], axis=1).astype(np.float32)
     net = model.net
     state = net.init_state(K)
     Dc = model.D - 2
@@ -341,13 +360,13 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
             eps = noise.next()
             if loop is not None:
                 eps *= loop.noise_gain
-            frame = np.exp(ls)              # mu + temperature * sigma * eps, in place
+            frame = X[:, t, :Dc]                # mu + temperature * sigma * eps, in place
+            np.exp(ls, out=frame)
             if temperature != 1.0:
                 frame *= temperature
             frame *= eps
             frame += mu
-            X[:, t, :Dc] = frame
-            np.greater(lg, 0, out=X[:, t, Dc:])
+            X[:, t, Dc:] = lg > 0
         if t % 64 == 0:
             yield t / T  # a generator: the modal operator steps it and can stop it
     feats = X.astype(np.float64) * model.std + model.mean
