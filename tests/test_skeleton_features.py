@@ -73,3 +73,26 @@ def test_contacts_from_height_and_speed():
     assert c.mean() == 1.0
     root[:, 1] += 0.3                                        # floating
     assert features.foot_contacts(skel, S.fk(skel, rot, root)[0], 30.0).mean() == 0.0
+
+
+def test_fk_update_of_a_subtree_equals_full_fk():
+    """Changing a leg's and an arm's rotations, then updating those subtrees, gives full FK's numbers."""
+    skel, rot, root = random_motion(seed=3)
+    pos, grot = S.fk(skel, rot, root)
+    _, other, _ = random_motion(seed=4)
+    for top in ("LeftUpLeg", "RightForeArm"):
+        j = skel.index[top]
+        sub = [k for k in range(len(skel.names)) if k == j or j in _ancestors(skel, k)]
+        rot[:, sub] = other[:, sub]
+        S.fk_update(skel, rot, pos, grot, j)
+    p2, g2 = S.fk(skel, rot, root)
+    assert np.array_equal(pos, p2) and np.array_equal(grot, g2)
+    assert not np.allclose(p2, S.fk(skel, random_motion(seed=3)[1], root)[0])   # the pose did change
+
+
+def _ancestors(skel, k):
+    out = []
+    while skel.parents[k] >= 0:
+        k = skel.parents[k]
+        out.append(k)
+    return out

@@ -5,7 +5,7 @@ ankles above the floor. Works on one take: local_rot (T, J, 4), root_pos (T, 3).
 import numpy as np
 
 from . import quat
-from .skeleton import fk
+from .skeleton import fk, fk_update
 
 BLEND_FRAMES = 4
 MIN_CONTACT_FRAMES = 3
@@ -109,18 +109,18 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
         rot[need, hip] = a_lr[need]
         rot[need, knee] = b_lr[need]
         # keep the foot's world orientation so the toes stay where they were
-        _, g2 = fk(skel, rot, root_pos)
-        rot[need, ankle] = quat.mul(quat.inv(g2[need, skel.parents[ankle]]), ankle_world[need])
-        pos, grot = fk(skel, rot, root_pos)
+        fk_update(skel, rot, pos, grot, hip)
+        rot[need, ankle] = quat.mul(quat.inv(grot[need, skel.parents[ankle]]), ankle_world[need])
+        fk_update(skel, rot, pos, grot, hip)
         if toe is not None:
-            rot = _lift_toes(skel, rot, root_pos, ankle, toe, floor)
-            pos, grot = fk(skel, rot, root_pos)
+            rot = _lift_toes(skel, rot, pos, grot, ankle, toe, floor)
+            fk_update(skel, rot, pos, grot, hip)
     return quat.continuity(rot, axis=0)
 
 
-def _lift_toes(skel, rot, root_pos, ankle, toe, floor):
-    """Pitch the foot up where its toe (joint or tip) would go below the floor."""
-    pos, grot = fk(skel, rot, root_pos)
+def _lift_toes(skel, rot, pos, grot, ankle, toe, floor):
+    """Pitch the foot up where its toe (joint or tip) would go below the floor; pos/grot the
+    world pose of rot."""
     name = skel.names[toe]
     tip = pos[:, toe] + (quat.rotate(grot[:, toe], np.broadcast_to(skel.tips[name], pos[:, toe].shape))
                          if name in skel.tips else 0.0)

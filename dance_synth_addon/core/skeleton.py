@@ -153,6 +153,24 @@ def fk(skel, local_rot, root_pos):
     return np.stack(gp, axis=-2), np.stack(gr, axis=-2)
 
 
+def fk_update(skel, local_rot, world_pos, world_rot, top):
+    """fk() in place for joint `top` and its descendants, after their local rotations changed (the
+    rest of the skeleton as it was): the same numbers as a full fk(), at the cost of the subtree."""
+    inside = np.zeros(len(skel.names), bool)
+    inside[top] = True
+    for j in range(top, len(skel.names)):   # parents come before their children (as in fk)
+        p = skel.parents[j]
+        if j != top and not (p >= 0 and inside[p]):
+            continue
+        inside[j] = True
+        if p < 0:
+            world_rot[..., j, :] = local_rot[..., j, :]
+            continue
+        world_rot[..., j, :] = quat.mul(world_rot[..., p, :], local_rot[..., j, :])
+        world_pos[..., j, :] = world_pos[..., p, :] + quat.rotate(
+            world_rot[..., p, :], np.broadcast_to(skel.offsets[j], world_pos[..., p, :].shape))
+
+
 def tip_positions(skel, world_pos, world_rot):
     """End-site positions of the leaf bones: dict name -> (..., 3)."""
     out = {}
