@@ -26,7 +26,7 @@ def add_generate_args(p):
     p.add_argument("--takes", type=int, default=1)
     p.add_argument("--temperature", type=float, default=1.0)
     p.add_argument("--melody-follow", type=float, default=None,
-                   help="melody control feedback gain (default 4; 0 = the paper's open-loop trend signal)")
+                   help=f"melody control feedback gain (default {synth.CONTROL_GAIN:g}; 0 = the paper's open-loop trend signal)")
     p.add_argument("--no-foot-lock", action="store_true")
     p.add_argument("--weights", help="a weights file (default: the bundled one)")
 
