@@ -59,9 +59,9 @@ class _Conv:
         views = [[ring[s][:, j * o:(j + 1) * o] for j in range(self.k)] for s in range(self.span)]
         return ring, views
 
-    def step(self, ring, t, x, out):
-        """x (B, in) at frame t -> output(t) written into out (B, out)."""
-        ring, views = ring
+    def step(self, ring_views, t, x, out):
+        """x (B, in) at frame t -> output(t) written into out (B, out); ring_views from new_ring."""
+        ring, views = ring_views
         s = self.span
         np.matmul(x, self.wall, out=ring[t % s])
         np.add(views[t % s][0], self.b, out=out)
