@@ -83,16 +83,10 @@ def main():
             if len(line) > 3 * model.seed_frames:
                 rows.append(("validation dance", d["name"], d["style"]) + r_row(model, d["style"], line, a.takes, variants))
         # the validation dances' own songs (held out like the dances), from where the dance starts
-        import librosa
-        from training import evaluate
-        for song in sorted({d["song"] for d in seqs if d["valid"] and d["source"] == "tang2018"}):
-            found = evaluate._tang_song_audio(D.DATA_DIR, song)
-            if found is None:
-                continue
-            y, sr = librosa.load(found[1], sr=22050, mono=True, offset=found[2], duration=a.seconds)
-            line = melody.music_melody_line(y, sr, fps)
+        for _, folder, y in D.tang_songs(seqs, valid=True):
+            line = melody.music_melody_line(y[:int(a.seconds * 22050)], 22050, fps)
             for style in model.styles:
-                rows.append(("music", f"{found[0]} song", style) + r_row(model, style, line, a.takes, variants))
+                rows.append(("music", f"{folder} song", style) + r_row(model, style, line, a.takes, variants))
     except Exception as e:  # noqa: BLE001 - the data folder is optional here
         print(f"(validation curves skipped: {e})")
     print(f"melody consistency: Pearson r(requested, generated melody line), {a.seconds:g} s, {a.takes} takes each, "

@@ -375,6 +375,35 @@ def load_dataset(fps=30.0, data_dir=DATA_DIR, log=print):
     return skel, seqs, summary
 
 
+def tang_song_audio(song, data_dir=DATA_DIR):
+    """The first Tang folder whose audio is `song` ("start-end" on the audio timeline)
+    -> (folder, mp3 path, dance start in seconds) or None."""
+    root = os.path.join(data_dir, "tang2018")
+    for folder in sorted(os.listdir(root)):
+        cfgp, mp3 = os.path.join(root, folder, "config.json"), os.path.join(root, folder, "audio.mp3")
+        if os.path.exists(mp3) and os.path.exists(cfgp):
+            with open(cfgp) as f:
+                c = json.load(f)
+            if f"{c['start_position']}-{c['end_position']}" == song:
+                return folder, mp3, c["start_position"] / 25.0
+    return None
+
+
+def tang_songs(seqs, valid, sr=22050, from_dance_start=True, data_dir=DATA_DIR):
+    """The Tang songs that have audio, each decoded once (mono, at sr): those of the validation
+    dances (valid=True) or those danced only in the training split (valid=False), by folder name
+    -> [(song id, folder, samples)], the samples from where the dance starts or the whole song."""
+    import librosa
+    held = {d["song"] for d in seqs if d["valid"] and d["song"] is not None}
+    train = {d["song"] for d in seqs if not d["valid"] and d["source"] == "tang2018" and d["song"] is not None}
+    found = [(song, tang_song_audio(song, data_dir)) for song in (held if valid else train - held)]
+    out = []
+    for song, (folder, path, start) in sorted(((s, f) for s, f in found if f is not None), key=lambda x: x[1][0]):
+        y, _ = librosa.load(path, sr=sr, mono=True)
+        out.append((song, folder, y[int(start * sr):] if from_dance_start else y))
+    return out
+
+
 def melody_stats(seqs, styles=STYLES):
     """Per style: mean, std, 5th/95th percentile of the dance melody line (training split)."""
     out = {}

@@ -302,38 +302,17 @@ def load_songs(seqs, data_dir, fps):
     """Validation songs with audio + the example song, each decoded once.
     -> ([(name, music melody line, beat times s)], {Tang song id: beat times s})"""
     import librosa
-    paths, by_song = [], {}
-    for d in seqs:
-        if d["valid"] and d["source"] == "tang2018" and d["song"] not in by_song:
-            found = _tang_song_audio(data_dir, d["song"])
-            if found is not None:
-                paths.append(found + (d["song"],))
-                by_song[d["song"]] = None
-    paths.append(("example_song", os.path.join(ROOT, "examples", "example_song.wav"), 0.0, None))
-    out = []
-    for name, p, start, song in paths:
-        y, sr = librosa.load(p, sr=22050, mono=True)
-        y = y[int(start * sr):]
+    sr = 22050
+    songs = data_mod.tang_songs(seqs, valid=True, sr=sr, data_dir=data_dir)
+    example, _ = librosa.load(os.path.join(ROOT, "examples", "example_song.wav"), sr=sr, mono=True)
+    out, by_song = [], {}
+    for song, name, y in songs + [(None, "example_song", example)]:
         line = melody.music_melody_line(y, sr, fps)
         _, beats = librosa.beat.beat_track(y=y, sr=sr, units="time")
         out.append((name, line, np.asarray(beats)))
         if song is not None:
             by_song[song] = np.asarray(beats)
     return out, by_song
-
-
-def _tang_song_audio(data_dir, song):
-    """The first Tang folder whose audio is `song` ("start-end" on the audio timeline)
-    -> (folder, mp3 path, dance start in seconds) or None."""
-    root = os.path.join(data_dir, "tang2018")
-    for folder in sorted(os.listdir(root)):
-        cfgp, mp3 = os.path.join(root, folder, "config.json"), os.path.join(root, folder, "audio.mp3")
-        if os.path.exists(mp3) and os.path.exists(cfgp):
-            with open(cfgp) as f:
-                c = json.load(f)
-            if f"{c['start_position']}-{c['end_position']}" == song:
-                return folder, mp3, c["start_position"] / 25.0
-    return None
 
 
 def make_clips(cfg, model, ac, seqs, songs, skel, log=print):

@@ -54,19 +54,9 @@ def runtime_model(model, base_tensors, meta):
 
 def training_songs(seqs, fps):
     """Music melody lines (model rate) of the Tang songs danced in the training split and in no
-    validation dance, each decoded once -> [line]."""
-    import librosa
-    from training import evaluate
-    held = {d["song"] for d in seqs if d["valid"]}
-    songs = sorted({d["song"] for d in seqs if not d["valid"] and d["source"] == "tang2018"
-                    and d["song"] is not None} - held)
-    out = []
-    for song in songs:
-        found = evaluate._tang_song_audio(data_mod.DATA_DIR, song)
-        if found is not None:
-            y, sr = librosa.load(found[1], sr=22050, mono=True)
-            out.append(melody.music_melody_line(y, sr, fps))
-    return out
+    validation dance, whole songs -> [line]."""
+    return [melody.music_melody_line(y, 22050, fps)
+            for _, _, y in data_mod.tang_songs(seqs, valid=False, from_dance_start=False)]
 
 
 def music_requests(rt, style, songs, B, share, rng):
