@@ -59,6 +59,7 @@ def main():
     ap.add_argument("--takes", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--random-minutes", type=float, default=10.0)
+    ap.add_argument("--random-takes", type=int, default=4)
     ap.add_argument("--gains", default=f"0,{synth.CONTROL_GAIN:g}",
                     help="control feedback gains to compare (0 = the paper's open-loop trend signal)")
     a = ap.parse_args()
@@ -107,21 +108,23 @@ def main():
             cells = " | ".join(f"**{np.mean([x[2 * i] for x in sel]):.2f}** | {np.min([x[2 * i + 1] for x in sel]):.2f}"
                                for i in range(len(variants)))
             print(f"| **{kind}: mean over rows** | | | {cells} |")
-    # random mode: no collapse over long runs
-    stats = model.meta.get("data_summary", {})
-    print(f"\nrandom mode, {a.random_minutes:g} minutes per style (one take):\n")
-    print("| style | NaN | root height min..max (m) | melody line mean (data mean) | melody in last minute / first minute |")
-    print("|---|---|---|---|---|")
+    # random mode: no collapse over long runs (several takes: a single one is one chaotic draw)
+    print(f"\nrandom mode, {a.random_minutes:g} minutes per style, {a.random_takes} takes (seed 5); per-minute "
+          "means of the melody line, over all takes:\n")
+    print("| style | NaN | root height min..max (m) | melody line mean (data mean) | lowest minute | highest minute "
+          "| last minute / first minute, range over takes |")
+    print("|---|---|---|---|---|---|---|")
     secs = a.random_minutes * 60
+    k = int(60 * fps)
     for style in model.styles:
-        m = synth.generate(style, secs, seed=5, model=model)[0]
-        nan = not (np.all(np.isfinite(m.local_rot)) and np.all(np.isfinite(m.root_pos)))
-        h = m.root_pos[:, 1]
-        k = int(60 * fps)
-        ratio = m.melody[-k:].mean() / max(m.melody[:k].mean(), 1e-9)
-        print(f"| {style} | {nan} | {h.min():.2f}..{h.max():.2f} | {m.melody.mean():.2f} "
-              f"({model.melody_stats[style]['mean']:.2f}) | {ratio:.2f} |")
-    del stats
+        ms = synth.generate(style, secs, seed=5, takes=a.random_takes, model=model)
+        nan = not all(np.all(np.isfinite(m.local_rot)) and np.all(np.isfinite(m.root_pos)) for m in ms)
+        h = np.concatenate([m.root_pos[:, 1] for m in ms])
+        per_min = np.stack([m.melody[:len(m.melody) // k * k].reshape(-1, k).mean(1) for m in ms])
+        ratio = per_min[:, -1] / np.maximum(per_min[:, 0], 1e-9)
+        print(f"| {style} | {nan} | {h.min():.2f}..{h.max():.2f} | {per_min.mean():.2f} "
+              f"({model.melody_stats[style]['mean']:.2f}) | {per_min.min():.2f} | {per_min.max():.2f} "
+              f"| {ratio.min():.2f}..{ratio.max():.2f} |")
     print(f"\nwall time {time.time() - t_start:.0f} s")
 
 

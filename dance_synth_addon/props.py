@@ -59,7 +59,7 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
     takes: IntProperty(name="Takes", default=1, min=1, max=16)
     temperature: FloatProperty(name="Temperature", default=1.0, min=0.0, max=3.0,
                                description="Sampling temperature: 0 follows the mean, higher is wilder")
-    melody_follow: FloatProperty(name="Melody Follow", default=CONTROL_GAIN, min=0.0, max=8.0,
+    melody_follow: FloatProperty(name="Melody Follow", default=CONTROL_GAIN, min=0.0, max=16.0,
                                  description="How hard the dance is pushed toward the melody line's level, through the "
                                              "control signal and the sampling spread (0: the paper's trend-only "
                                              "control, looser and closer to the data)")

@@ -88,6 +88,23 @@ def test_control_loop_add_equals_its_signal_through_the_control_convs(tiny_model
         assert np.array_equal(fast.noise_gain, ref.noise_gain)
 
 
+def test_control_loop_integral_builds_up_on_a_steady_error_and_leaks_away(tiny_model):
+    target = np.full(200, 6.0)
+    target[100:] = 0.0
+    loop = synth.ControlLoop(tiny_model, target, 4.0, tiny_model.styles[0])
+    rest = np.zeros((1, tiny_model.D), np.float32)
+    rest[:, loop.sp] = -loop.sp_mean / loop.sp_std        # melody joints still: the level stays 0
+    fb = [float(loop._error(t, rest)[0]) for t in range(200)]
+    S = tiny_model.seed_frames
+    assert fb[S - 1] == 0.0                                 # nothing in the seed frames
+    assert fb[S] > 6.0 and fb[99] > fb[60] > fb[S + 1] > fb[S]   # a take stuck below the request is pushed harder
+    # leaky: bounded by error * (1 + INTEGRAL * tau), and it decays once the error is gone
+    assert fb[99] < 6.0 * (1 + synth.INTEGRAL * synth.INTEGRAL_TAU_S) + 1e-6
+    tau = synth.INTEGRAL_TAU_S * tiny_model.fps
+    assert abs(fb[100 + int(tau)] / fb[100] - np.exp(-int(tau) / tau)) < 1e-3
+    assert np.all(loop.noise_gain > 0)
+
+
 def test_control_loop_widens_sampling_of_a_slow_take_and_narrows_a_fast_one(tiny_model):
     target = np.full(90, 6.0)
     loop = synth.ControlLoop(tiny_model, target, synth.CONTROL_GAIN, tiny_model.styles[0])
@@ -99,6 +116,39 @@ def test_control_loop_widens_sampling_of_a_slow_take_and_narrows_a_fast_one(tiny
     g = loop.noise_gain[:, 0]
     assert g[0] > 1.0 and abs(g[1] - 1.0) < 1e-3 and g[2] == synth.NOISE_RANGE[0], g
     assert np.all((g >= synth.NOISE_RANGE[0]) & (g <= synth.NOISE_RANGE[1]))
+
+
+def test_energy_guard_widens_sampling_only_under_the_style_floor(tiny_model):
+    guard = synth.EnergyGuard(tiny_model, tiny_model.styles[0], 3)
+    assert np.all(guard.noise_gain == 1.0)
+    st = tiny_model.melody_stats[tiny_model.styles[0]]
+    assert abs(guard.floor - (st["mean"] - synth.GUARD_FLOOR_STD * st["std"])) < 1e-9
+    speed = np.array([0.0, guard.floor + 1.0, 1e3])   # m/s of the melody joints: still, above the floor, fast
+    frames = np.zeros((3, tiny_model.D), np.float32)
+    frames[:, guard.sp] = -guard.sp_mean / guard.sp_std
+    frames[:, guard.sp[0, 0]] = (speed - guard.sp_mean[0, 0]) / guard.sp_std[0, 0]
+    S = tiny_model.seed_frames
+    guard.update(S - 1, frames)
+    assert np.all(guard.noise_gain == 1.0)                    # seed frames: untouched
+    guard.level = None                                        # restart the average at these speeds
+    guard.update(S, frames)
+    g = guard.noise_gain[:, 0]
+    want0 = min(np.exp(synth.GUARD_FOLLOW * max(guard.floor, 0.0) / guard.std), synth.GUARD_MAX)
+    assert abs(g[0] - want0) < 1e-5 and g[1] == 1.0 and g[2] == 1.0, g
+    assert np.all(g <= synth.GUARD_MAX)
+
+
+def test_random_mode_guard_spread_reaches_the_sampling(tiny_model, monkeypatch):
+    """Same seed, guard never acting (floor out of reach) vs always at its widest: the seed frames
+    agree, the sampled frames do not, and stay finite."""
+    monkeypatch.setattr(synth, "GUARD_FLOOR_STD", 1e9)
+    b = synth.generate(tiny_model.styles[0], 3.0, seed=4, model=tiny_model, foot_lock=False)[0]
+    monkeypatch.setattr(synth, "GUARD_FLOOR_STD", -1e9)     # every frame under the floor: widest spread
+    c = synth.generate(tiny_model.styles[0], 3.0, seed=4, model=tiny_model, foot_lock=False)[0]
+    S = tiny_model.seed_frames
+    assert np.array_equal(b.local_rot[:S], c.local_rot[:S])
+    assert not np.allclose(b.local_rot[S + 1:], c.local_rot[S + 1:])
+    assert np.all(np.isfinite(c.local_rot))
 
 
 def test_closed_loop_control_follows_the_requested_line():

@@ -194,10 +194,58 @@ class SmoothNoise:
         return self.current()
 
 
-CONTROL_GAIN = 4.0        # feedback gain of the melody control (see ControlLoop); 0 = open loop
+CONTROL_GAIN = 8.0        # feedback gain of the melody control (see ControlLoop); 0 = open loop
 LEVEL_TAU_S = 0.1         # time constant of the running estimate of the dance's own melody level
 NOISE_FOLLOW = 0.125      # per unit of gain: log sampling-spread change per style std of melody error
 NOISE_RANGE = (0.5, 1.5)  # bounds of that spread factor
+INTEGRAL = 2.0            # weight of the error's leaky integral (per second) in the feedback ...
+INTEGRAL_TAU_S = 1.0      # ... of this time constant
+
+
+def _melody_speed(loop, frame):
+    """The melody joints' speeds summed (K,) from normalised feature frames (K, D); loop carries
+    sp, sp_mean, sp_std (features.melody_speed_index and the model's normalisation)."""
+    v = frame[:, loop.sp] * loop.sp_std
+    v += loop.sp_mean
+    v *= v
+    return np.sqrt(v.sum(-1)).sum(-1)              # np.linalg.norm, fewer calls
+
+
+GUARD_FLOOR_STD = 1.0     # random mode: the level under which sampling widens, in style stds below the mean
+GUARD_TAU_S = 5.0         # ... measured as an exponential average over this time (natural pauses are shorter)
+GUARD_FOLLOW = 1.0        # log spread change per style std under that floor
+GUARD_MAX = 2.0           # the most it widens
+GUARD_EVERY = 4           # frames between its updates (a 5 s average needs no more; 13 us per update)
+
+
+class EnergyGuard:
+    """Random mode (control off): keeps a take out of the standstill it can fall into.
+
+    Without a melody the take's level is free, and a take that settles into swaying in place stays
+    there for minutes (measured: 10-minute takes with minutes at 2.1-2.6 m/s, the style's 5th
+    percentile being 3.3, salsa). The guard widens the sampling spread while the take's level,
+    averaged over GUARD_TAU_S, is under the style's mean minus GUARD_FLOOR_STD stds: the same lever
+    as ControlLoop's spread, with no control signal, so the model stays in its random mode.
+    update() is called every GUARD_EVERY frames; noise_gain holds in between.
+    """
+
+    def __init__(self, model, style, batch):
+        sp = features.melody_speed_index(model.skel)
+        self.sp, self.sp_mean, self.sp_std = sp, model.mean[sp], model.std[sp]
+        st = model.melody_stats[style]
+        self.std = max(float(st["std"]), 1e-6)
+        self.floor = float(st["mean"]) - GUARD_FLOOR_STD * self.std
+        self.alpha = 1.0 - np.exp(-GUARD_EVERY / (GUARD_TAU_S * model.fps))
+        self.start = model.seed_frames
+        self.level = None
+        self.noise_gain = np.ones((batch, 1), np.float32)
+
+    def update(self, t, prev_frame):
+        """From prev_frame (K, D), the last normalised frame of frame t: level and noise_gain (K, 1)."""
+        inst = _melody_speed(self, prev_frame)
+        self.level = inst if self.level is None else self.level + self.alpha * (inst - self.level)
+        under = np.maximum(self.floor - self.level, 0.0) if t >= self.start else np.zeros_like(self.level)
+        self.noise_gain = np.exp(np.minimum(GUARD_FOLLOW / self.std * under, np.log(GUARD_MAX))).astype(np.float32)[:, None]
 
 
 class ControlLoop:
@@ -206,8 +254,10 @@ class ControlLoop:
     Training feeds the model L(t + k*dt) - L(t) of the data (the paper's trend signal), where the
     dance's own level L(t) and the requested one are the same curve. At synthesis time they are
     not: a take that is slower than requested would be told "stay flat" forever. So the signal is
-    the requested trend plus gain * (requested L(t) - the take's own running level), the level
-    estimated causally from the sampled joint speeds (an exponential average, LEVEL_TAU_S).
+    the requested trend plus gain * (the error + INTEGRAL * its leaky integral), the error being
+    requested L(t) minus the take's own running level, estimated causally from the sampled joint
+    speeds (an exponential average, LEVEL_TAU_S); the integral removes the steady offset of a
+    style that resists a level (a salsa take held below a high request).
     The same error also sets how widely the next frame is sampled around the predicted mean
     (`noise_gain`, exp(gain * NOISE_FOLLOW * error / style std), bounded by NOISE_RANGE): the mean
     frame moves less than the data, the spread adds motion, so a take that is too slow is sampled
@@ -231,10 +281,13 @@ class ControlLoop:
         sp = features.melody_speed_index(model.skel)                         # (M, 3) vel dims
         self.sp, self.sp_mean, self.sp_std = sp, model.mean[sp], model.std[sp]
         self.alpha = 1.0 - np.exp(-1.0 / (LEVEL_TAU_S * model.fps))
+        self.leak = float(np.exp(-1.0 / (INTEGRAL_TAU_S * model.fps)))
+        self.integral_k = INTEGRAL / model.fps
         if not np.isfinite(noise_follow) or noise_follow < 0:
             raise InputError(f"noise follow must be >= 0, got {noise_follow}")
         self.noise_k = self.gain * noise_follow / max(float(model.melody_stats[style]["std"]), 1e-6)
         self.level = None
+        self.integral = 0.0
         self.noise_gain = None
 
     def open_loop(self):
@@ -243,17 +296,16 @@ class ControlLoop:
         return self.trend / self.scale
 
     def _error(self, t, prev_frame):
-        """Requested minus own level (K,) at frame t (0 in the seed frames); updates the level from
-        prev_frame (K, D), the last normalised frame, and sets noise_gain (K, 1)."""
-        v = prev_frame[:, self.sp] * self.sp_std
-        v += self.sp_mean
-        v *= v
-        inst = np.sqrt(v.sum(-1)).sum(-1)              # joint speeds summed (np.linalg.norm, fewer calls)
+        """The feedback (K,) at frame t: requested minus own level (0 in the seed frames) plus INTEGRAL
+        times its leaky integral; updates the level from prev_frame (K, D), the last normalised
+        frame, and sets noise_gain (K, 1) from the error alone."""
+        inst = _melody_speed(self, prev_frame)
         self.level = inst if self.level is None else self.level + self.alpha * (inst - self.level)
         error = self.target[t] - self.level if t >= self.start else np.zeros_like(self.level)
         gain = np.minimum(np.maximum(np.exp(self.noise_k * error), NOISE_RANGE[0]), NOISE_RANGE[1])
         self.noise_gain = gain.astype(np.float32)[:, None]
-        return error
+        self.integral = self.integral * self.leak + error
+        return error + self.integral_k * self.integral
 
     def signal(self, t, prev_frame):
         """The melody inputs (K, P) of the control for frame t, in the model's units; prev_frame (K, D)
@@ -337,6 +389,7 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
     loop = ControlLoop(model, target, CONTROL_GAIN if control_gain is None else control_gain, style,
                        NOISE_FOLLOW if noise_follow is None else noise_follow) \
         if target is not None else None
+    guard = EnergyGuard(model, style, K) if loop is None else None
     onehot = np.zeros(len(model.styles))
     onehot[si] = 1.0
     P = model.cfg["control_points"]
@@ -355,11 +408,12 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
         cond_t = cts[t - base][None]            # (1, N): broadcasts over the takes
         if loop is not None:
             cond_t = loop.add(cond_t, t, X[:, t - 1])
+        elif t % GUARD_EVERY == 0:
+            guard.update(t, X[:, t - 1])
         mu, ls, lg = net.step(state, X[:, t - 1], cond_t)
         if t >= S:
             eps = noise.next()
-            if loop is not None:
-                eps *= loop.noise_gain
+            eps *= loop.noise_gain if loop is not None else guard.noise_gain
             frame = X[:, t, :Dc]                # mu + temperature * sigma * eps, in place
             np.exp(ls, out=frame)
             if temperature != 1.0:
