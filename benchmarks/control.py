@@ -92,7 +92,7 @@ def main():
         print(f"(validation curves skipped: {e})")
     print(f"melody consistency: Pearson r(requested, generated melody line), {a.seconds:g} s, {a.takes} takes each, "
           f"after the {model.seed_frames} seed frames\n")
-    print("gain 0 is the paper's open-loop trend signal; the default gain closes the loop on the take's own level "
+    print("gain 0 is the paper's open-loop trend signal; a gain > 0 closes the loop on the take's own level (the error plus its leaky integral) "
           "and sets the sampling spread from the same error (synth.ControlLoop); 'spread fixed' is that gain with "
           "the level feedback only\n")
     head = " | ".join(f"{label}: mean r | min r" for label, _, _ in variants)
