@@ -9,7 +9,8 @@ own history and the control has to do the work (open-loop r ~ 0.1, closed loop ~
 benchmarks/RESULTS_control.md). Each step here adds, to train.py's own loss on a data batch
 (which keeps the dance realistic), a melody loss on the model's own takes:
   1. from 30 real seed frames the current weights dance freely for the rest of a training window,
-     exactly as at synthesis time (numpy streaming, synth.ControlLoop at the default gain, with
+     exactly as at synthesis time (numpy streaming, synth.ControlLoop at --control-gain and
+     --control-integral, by default those the shipped weights were tuned with: gain 4, no integral;
      the window's own melody line as the request, synth.SmoothNoise);
   2. a torch pass over that own history with the same control inputs re-derives the sampled frames
      (mean + spread x the same draws) with gradients;
@@ -72,7 +73,7 @@ def music_requests(rt, style, songs, B, share, rng):
     return out
 
 
-def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True, music=None):
+def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True, music=None, gain=4.0, integral=0.0):
     """Free-running takes from the windows' seed frames, requesting each window's melody line with its
     swing about the style's mean stretched by a random factor in `stretch` (8 s of a dance spans less
     of the style's range than a drawn curve, which fit_to_style maps onto its 5th..95th percentiles),
@@ -96,7 +97,7 @@ def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True, mus
         if control and music is not None and music[b] is not None:
             req[b] = music[b]
     req[:, :S] = np.asarray([seqs[i]["melody"][s:s + S] for i, s in wins])   # the seed frames' own level
-    loops = [synth.ControlLoop(rt, req[b], synth.CONTROL_GAIN, style) for b in range(B)] if control else []
+    loops = [synth.ControlLoop(rt, req[b], gain, style, integral=integral) for b in range(B)] if control else []
     noise = synth.SmoothNoise([np.random.default_rng([seed, b]) for b in range(B)], Dc,
                               synth.NOISE_CORRELATION, synth.NOISE_ORDER)
     C = np.zeros((B, L, net.cond_dim), np.float32)
@@ -172,6 +173,10 @@ def main(argv=None):
                     help="seconds of smoothing of requested and produced level in the melody loss")
     ap.add_argument("--music-share", type=float, default=0.0,
                     help="share of controlled own takes that request a training song's music line")
+    ap.add_argument("--control-gain", type=float, default=4.0,
+                    help="control loop gain of the own takes (4: the shipped weights' recipe; synthesis now runs 8)")
+    ap.add_argument("--control-integral", type=float, default=0.0,
+                    help="weight of the loop's leaky integral in the own takes (0: the shipped weights' recipe)")
     ap.add_argument("--eval-every", type=int, default=60, help="iterations between quick r checks")
     ap.add_argument("--export", help="write the fine-tuned weights here and stop")
     ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
@@ -259,7 +264,8 @@ def main(argv=None):
         control = bool(rng.random() >= a.random_share)
         with torch.no_grad():
             music = music_requests(rt, style, songs, len(ow), a.music_share, rng)
-            X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)), control=control, music=music)
+            X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)), control=control, music=music,
+                                     gain=a.control_gain, integral=a.control_integral)
         t_own = time.time() - t0
         l_mel, gap, ratio = melody_loss(model, rt, X, C, E, req, style, a.level_sigma)
         loss = l_data + a.melody_weight * l_mel

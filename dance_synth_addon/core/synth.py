@@ -266,7 +266,8 @@ class ControlLoop:
     of requested vs produced melody line).
     """
 
-    def __init__(self, model, target, gain, style, noise_follow=NOISE_FOLLOW):
+    def __init__(self, model, target, gain, style, noise_follow=NOISE_FOLLOW, integral=None):
+        """integral: weight of the error's leaky integral; None = INTEGRAL."""
         if not np.isfinite(gain) or gain < 0:
             raise InputError(f"control gain must be >= 0, got {gain}")
         self.trend = melody_mod.control_signal(target, model.fps)            # (T, P)
@@ -282,7 +283,7 @@ class ControlLoop:
         self.sp, self.sp_mean, self.sp_std = sp, model.mean[sp], model.std[sp]
         self.alpha = 1.0 - np.exp(-1.0 / (LEVEL_TAU_S * model.fps))
         self.leak = float(np.exp(-1.0 / (INTEGRAL_TAU_S * model.fps)))
-        self.integral_k = INTEGRAL / model.fps
+        self.integral_k = (INTEGRAL if integral is None else float(integral)) / model.fps
         if not np.isfinite(noise_follow) or noise_follow < 0:
             raise InputError(f"noise follow must be >= 0, got {noise_follow}")
         self.noise_k = self.gain * noise_follow / max(float(model.melody_stats[style]["std"]), 1e-6)
