@@ -202,6 +202,13 @@ INTEGRAL = 2.0            # weight of the error's leaky integral (per second) in
 INTEGRAL_TAU_S = 1.0      # ... of this time constant
 
 
+def _speed_index(model):
+    """(sp, mean, std): the melody joints' velocity dims (features.melody_speed_index) and their
+    normalisation, what _melody_speed reads."""
+    sp = features.melody_speed_index(model.skel)
+    return sp, model.mean[sp], model.std[sp]
+
+
 def _melody_speed(loop, frame):
     """The melody joints' speeds summed (K,) from normalised feature frames (K, D); loop carries
     sp, sp_mean, sp_std (features.melody_speed_index and the model's normalisation)."""
@@ -230,8 +237,7 @@ class EnergyGuard:
     """
 
     def __init__(self, model, style, batch):
-        sp = features.melody_speed_index(model.skel)
-        self.sp, self.sp_mean, self.sp_std = sp, model.mean[sp], model.std[sp]
+        self.sp, self.sp_mean, self.sp_std = _speed_index(model)
         st = model.melody_stats[style]
         self.std = max(float(st["std"]), 1e-6)
         self.floor = float(st["mean"]) - GUARD_FLOOR_STD * self.std
@@ -279,8 +285,7 @@ class ControlLoop:
         w = model.net.cond_rows(slice(0, self.P))                           # melody rows of the 1x1 convs
         # the feedback is the same error on every trend point: its terms are error * this row
         self.w_feedback = ((self.gain / self.scale) * w.sum(axis=0, dtype=np.float64)).astype(np.float32)
-        sp = features.melody_speed_index(model.skel)                         # (M, 3) vel dims
-        self.sp, self.sp_mean, self.sp_std = sp, model.mean[sp], model.std[sp]
+        self.sp, self.sp_mean, self.sp_std = _speed_index(model)            # (M, 3) vel dims
         self.alpha = 1.0 - np.exp(-1.0 / (LEVEL_TAU_S * model.fps))
         self.leak = float(np.exp(-1.0 / (INTEGRAL_TAU_S * model.fps)))
         self.integral_k = (INTEGRAL if integral is None else float(integral)) / model.fps
