@@ -73,7 +73,12 @@ def music_requests(rt, style, songs, B, share, rng):
     return out
 
 
-def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True, music=None, gain=4.0, integral=0.0):
+RECIPE_GAIN = 4.0        # control loop of the own takes the shipped weights were tuned with ...
+RECIPE_INTEGRAL = 0.0    # ... (synthesis has run gain 8 with the integral since; see the model card)
+
+
+def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True, music=None, gain=RECIPE_GAIN,
+              integral=RECIPE_INTEGRAL):
     """Free-running takes from the windows' seed frames, requesting each window's melody line with its
     swing about the style's mean stretched by a random factor in `stretch` (8 s of a dance spans less
     of the style's range than a drawn curve, which fit_to_style maps onto its 5th..95th percentiles),
@@ -173,10 +178,12 @@ def main(argv=None):
                     help="seconds of smoothing of requested and produced level in the melody loss")
     ap.add_argument("--music-share", type=float, default=0.0,
                     help="share of controlled own takes that request a training song's music line")
-    ap.add_argument("--control-gain", type=float, default=4.0,
-                    help="control loop gain of the own takes (4: the shipped weights' recipe; synthesis now runs 8)")
-    ap.add_argument("--control-integral", type=float, default=0.0,
-                    help="weight of the loop's leaky integral in the own takes (0: the shipped weights' recipe)")
+    ap.add_argument("--control-gain", type=float, default=RECIPE_GAIN,
+                    help=f"control loop gain of the own takes (default {RECIPE_GAIN:g}, the shipped weights' recipe; "
+                         f"synthesis runs {synth.CONTROL_GAIN:g})")
+    ap.add_argument("--control-integral", type=float, default=RECIPE_INTEGRAL,
+                    help=f"weight of the loop's leaky integral in the own takes (default {RECIPE_INTEGRAL:g}, the "
+                         "shipped weights' recipe)")
     ap.add_argument("--eval-every", type=int, default=60, help="iterations between quick r checks")
     ap.add_argument("--export", help="write the fine-tuned weights here and stop")
     ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
