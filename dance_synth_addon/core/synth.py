@@ -215,7 +215,8 @@ def _melody_speed(loop, frame):
     v = frame[:, loop.sp] * loop.sp_std
     v += loop.sp_mean
     v *= v
-    return np.sqrt(v.sum(-1)).sum(-1)              # np.linalg.norm, fewer calls
+    return np.add.reduce(np.sqrt(np.add.reduce(v, axis=-1)), axis=-1)   # norms summed; the ufunc's
+    # reduce directly, without ndarray.sum's Python wrapper (2 us a call, twice per frame)
 
 
 GUARD_FLOOR_STD = 1.0     # random mode: the level under which sampling widens, in style stds below the mean

@@ -17,7 +17,10 @@ pre-arranged, with exact power-of-two scalings and the biases folded where that 
 - the residual biases reach the dilated convs only through linear maps, so they ride in the
   control terms (and in the ring's zero history, which must not see them);
 - the skip, LSTM and head biases are weight rows read by a constant 1 in the input buffer;
-- all buffers and their views are made once per batch (init_state), so a step allocates little.
+- all buffers and their views are made once per batch (init_state), so a step allocates little;
+- per-call overhead counts at ~110 calls a step: np.dot into a contiguous buffer costs 1.3 us less
+  than np.matmul (ufunc dispatch), and an operation with a same-shape constant array 0.5 us less
+  than with a Python scalar, so the step uses those (the state holds the constants).
 """
 import numpy as np
 
@@ -63,7 +66,7 @@ class _Conv:
         """x (B, in) at frame t -> output(t) written into out (B, out); ring_views from new_ring."""
         ring, views = ring_views
         s = self.span
-        np.matmul(x, self.wall, out=ring[t % s])
+        np.dot(x, self.wall, out=ring[t % s])
         np.add(views[t % s][0], self.b, out=out)
         for j in range(1, self.k):
             out += views[(t - j * self.d) % s][j]
@@ -175,14 +178,14 @@ class TCLSTM:
         """One frame through the LSTM stack; s.z[:, 1:1 + code] holds its input. h_l and c_l are
         updated in place."""
         for w, x, g, (gi, gf, go, gg, g3), c, h in zip(self.lstm, s.lstm_in, s.g, s.gv, s.c, s.hv):
-            np.matmul(x, w, out=g)
+            np.dot(x, w, out=g)
             np.tanh(g, out=g)
-            g3 += 1.0
+            np.add(g3, s.ones_3h, out=g3)
             # c' = sigmoid(f) c + sigmoid(i) tanh(g) = ((1 + tf) c + (1 + ti) tg) / 2
             c *= gf
             np.multiply(gi, gg, out=s.tmp)
             c += s.tmp
-            c *= 0.5
+            np.multiply(c, s.halves_h, out=c)
             np.tanh(c, out=h)
             h *= go
 
@@ -248,6 +251,13 @@ class TCLSTM:
         s.gv = [(g[:, :H], g[:, H:2 * H], g[:, 2 * H:3 * H], g[:, 3 * H:], g[:, :3 * H]) for g in s.g]
         s.c = [np.zeros((B, H), np.float32) for _ in range(L)]
         s.tmp = np.zeros((B, H), np.float32)
+        # constants of the step's elementwise operations (see the module docstring)
+        s.zeros_h1, s.zeros_ch, s.zeros_m = np.zeros_like(s.h1), np.zeros_like(s.h), np.zeros_like(s.m)
+        s.ones_ch = np.ones((B, ch), np.float32)
+        s.ones_3h = np.ones((B, 3 * H), np.float32)
+        s.halves_h = np.full((B, H), 0.5, np.float32)
+        # m is a slice of z's rows: contiguous for one take only, which np.dot's out requires
+        s.skip_product = np.dot if s.m.flags.c_contiguous else np.matmul
         return s
 
     def step(self, s, x, cond_t):
@@ -258,24 +268,24 @@ class TCLSTM:
         x = np.asarray(x, np.float32)
         h1, h = s.h1, s.h
         self.in1.step(s.in_rings[0], t, x, h1)
-        np.maximum(h1, 0, out=h1)
+        np.maximum(h1, s.zeros_h1, out=h1)
         self.in2.step(s.in_rings[1], t, h1, h)
-        np.maximum(h, 0, out=h)
+        np.maximum(h, s.zeros_ch, out=h)
         S = s.R.shape[0]
         np.add(s.R[t % S], cond_t, out=s.acc)
         p, p_now, p_past, r = s.p, s.p_now, s.p_past, s.r
         for wall, z, za, zb, g, res_w, past, d in s.blocks:
-            np.matmul(h, wall, out=p)
+            np.dot(h, wall, out=p)
             z += p_now
             np.copyto(past[(t + d) % S], p_past)
             np.tanh(z, out=z)
-            zb += 1.0
+            np.add(zb, s.ones_ch, out=zb)
             np.multiply(za, zb, out=g)
             if res_w is not None:  # the last residual output feeds nothing
-                np.matmul(g, res_w, out=r)
+                np.dot(g, res_w, out=r)
                 h += r
-        np.matmul(s.gates, self.skip_w, out=s.m)
-        np.maximum(s.m, 0, out=s.m)
+        s.skip_product(s.gates, self.skip_w, out=s.m)
+        np.maximum(s.m, s.zeros_m, out=s.m)
         self._lstm_layers(s)
         s.t = t + 1
         return self._head(s.head_in)
