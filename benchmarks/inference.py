@@ -35,10 +35,11 @@ def matmul_floor(model, n):
     net = model.net
     ws = net.matrices()
     xs = [np.ones((1, w.shape[0]), np.float32) for w in ws]
+    outs = [np.empty((1, w.shape[1]), np.float32) for w in ws]
     t0 = time.perf_counter()
     for _ in range(n):
-        for x, w in zip(xs, ws):
-            x @ w
+        for x, w, o in zip(xs, ws, outs):
+            np.dot(x, w, out=o)        # as the step calls them
     return time.perf_counter() - t0, sum(w.nbytes for w in ws), len(ws)
 
 
@@ -97,7 +98,7 @@ def main():
         numpy_run(model, a.seconds, takes)
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
-        steps = numpy_steps_only(model, n, takes)
+        steps = min(numpy_steps_only(model, n, takes) for _ in range(3))
         try:
             tt, R = torch_steps(tensors, meta, n, takes)
         except ImportError:
@@ -105,7 +106,7 @@ def main():
         rows.append((takes, dt, steps, tt, peak))
     line = np.sin(np.arange(n) / 40.0)
     t_mel = min(numpy_run(model, a.seconds, 1, melody=line, foot_lock=True) for _ in range(3))
-    floor, nbytes, nmat = matmul_floor(model, n)
+    floor, nbytes, nmat = min(matmul_floor(model, n) for _ in range(3))
     print(f"weights: {os.path.relpath(a.weights, ROOT)} ({os.path.getsize(a.weights) / 2**20:.1f} MB), "
           f"load + validate {load_s * 1000:.0f} ms; model rate {fps:g} fps; {a.seconds:g} s = {n} frames; 1 core")
     print()
