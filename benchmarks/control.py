@@ -19,17 +19,27 @@ sys.path.insert(0, ROOT)
 from dance_synth_addon.core import audio, melody, synth, weights as W  # noqa: E402
 
 
-def r_of(model, style, curve, takes, gain, noise_follow=None, seed=0, temperature=1.0):
+def r_of(model, style, curve, takes, gain, noise_follow=None, seed=0, temperature=1.0, source="curve"):
+    """(mean r, min r) over takes of the requested vs produced melody line, and the mean r of the
+    curve itself (before its mapping onto the style) vs the produced line."""
     ms = synth.generate(style, len(curve) / model.fps, seed=seed, takes=takes, melody=curve, model=model,
-                        temperature=temperature, control_gain=gain, noise_follow=noise_follow)
+                        temperature=temperature, control_gain=gain, noise_follow=noise_follow, melody_source=source)
     S = model.seed_frames
     rs = [np.corrcoef(m.requested[S:], m.melody[S:])[0, 1] for m in ms]
-    return float(np.mean(rs)), float(np.min(rs))
+    raw = [np.corrcoef(curve[S:len(m.melody)], m.melody[S:])[0, 1] for m in ms]
+    return float(np.mean(rs)), float(np.min(rs)), float(np.mean(raw))
 
 
-def r_row(model, style, curve, takes, variants):
-    """(mean r, min r) per (label, gain, noise follow) variant, flattened."""
-    return sum((r_of(model, style, curve, takes, g, nf) for _, g, nf in variants), ())
+def r_row(model, style, curve, takes, variants, source="curve"):
+    """(mean r, min r) per (label, gain, noise follow) variant, flattened; then the default gain's
+    r against the unmapped curve."""
+    out, raw = (), np.nan
+    for _, g, nf in variants:
+        mean, low, r_raw = r_of(model, style, curve, takes, g, nf, source=source)
+        out += (mean, low)
+        if g == synth.CONTROL_GAIN and nf is None:
+            raw = r_raw
+    return out + (raw,)
 
 
 def variants_of(gains):
@@ -75,7 +85,7 @@ def main():
     y, sr = audio.load(os.path.join(ROOT, "examples", "example_song.wav"))
     music = melody.music_melody_line(y, sr, fps)
     for style in model.styles:
-        rows.append(("music", "example song", style) + r_row(model, style, music, a.takes, variants))
+        rows.append(("music", "example song", style) + r_row(model, style, music, a.takes, variants, "music"))
     try:
         from training import data as D
         _, seqs, _ = D.load_dataset(fps, log=lambda *_: None)
@@ -87,7 +97,7 @@ def main():
         for _, folder, y in D.tang_songs(seqs, valid=True):
             line = melody.music_melody_line(y[:int(a.seconds * 22050)], 22050, fps)
             for style in model.styles:
-                rows.append(("music", f"{folder} song", style) + r_row(model, style, line, a.takes, variants))
+                rows.append(("music", f"{folder} song", style) + r_row(model, style, line, a.takes, variants, "music"))
     except Exception as e:  # noqa: BLE001 - the data folder is optional here
         print(f"(validation curves skipped: {e})")
     print(f"melody consistency: Pearson r(requested, generated melody line), {a.seconds:g} s, {a.takes} takes each, "
@@ -95,9 +105,12 @@ def main():
     print("gain 0 is the paper's open-loop trend signal; a gain > 0 closes the loop on the take's own level (the error plus its leaky integral) "
           "and sets the sampling spread from the same error (synth.ControlLoop); 'spread fixed' is that gain with "
           "the level feedback only\n")
+    print("music lines map onto the style by distribution (melody.match_to_style), drawn and held-out lines "
+          "linearly (fit_to_style); the last column is r against the curve before that mapping (the onset line itself "
+          "for music), at the default gain\n")
     head = " | ".join(f"{label}: mean r | min r" for label, _, _ in variants)
-    print(f"| curve kind | curve | style | {head} |")
-    print("|---|---|---|" + "---|---|" * len(variants))
+    print(f"| curve kind | curve | style | {head} | unmapped curve: mean r |")
+    print("|---|---|---|" + "---|---|" * len(variants) + "---|")
     kinds = ("drawn", "music", "validation dance")
     rows.sort(key=lambda r: kinds.index(r[0]))          # stable: songs after the example song
     for kind, name, style, *rs in rows:
@@ -105,9 +118,9 @@ def main():
     for kind in kinds:
         sel = [r[3:] for r in rows if r[0] == kind]
         if sel:
-            cells = " | ".join(f"**{np.mean([x[2 * i] for x in sel]):.2f}** | {np.min([x[2 * i + 1] for x in sel]):.2f}"
-                               for i in range(len(variants)))
-            print(f"| **{kind}: mean over rows** | | | {cells} |")
+            cells = " | ".join(f"**{np.mean([x[2 * i] for x in sel]):.3f}** | {np.min([x[2 * i + 1] for x in sel]):.2f}"
+                               for i in range(len(variants)))      # 3 decimals: the target is a threshold
+            print(f"| **{kind}: mean over rows** | | | {cells} | {np.mean([x[-1] for x in sel]):.3f} |")
     # random mode: no collapse over long runs (several takes: a single one is one chaotic draw)
     print(f"\nrandom mode, {a.random_minutes:g} minutes per style, {a.random_takes} takes (seed 5); per-minute "
           "means of the melody line, over all takes:\n")

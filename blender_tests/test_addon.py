@@ -88,6 +88,15 @@ def test_operators_on_a_fresh_scene(addon):
     assert info["frames"] > json.loads(takes[1]["dance_synth"])["frames"]
 
 
+def test_melody_source_decides_how_the_curve_maps_onto_the_style(addon):
+    """Audio and MIDI lines are asked for by distribution, a drawn curve linearly (synth.requested_line)."""
+    from dance_synth_addon import ops
+    s = bpy.context.scene.dance_synth
+    for src, want in (("AUDIO", "music"), ("MIDI", "music"), ("DRAWN", "curve")):
+        s.source = src
+        assert ops._params(s).melody_source == want
+
+
 def test_generate_never_overwrites_actions(addon):
     s = bpy.context.scene.dance_synth
     s.source, s.style, s.seconds = "NONE", "waltz", 2.0

@@ -69,7 +69,8 @@ def run(argv, log=print):
         p = dance_scene.GenerateParams(style=args.style, seed=args.seed, takes=args.takes,
                                        temperature=args.temperature, control_gain=args.melody_follow,
                                        seconds=args.seconds or 0.0,
-                                       foot_lock=not args.no_foot_lock, use_melody=use_melody)
+                                       foot_lock=not args.no_foot_lock, use_melody=use_melody,
+                                       melody_source="music" if (args.audio or args.midi) else "curve")
         rig = None
         if args.rig:  # checked before generating: a typo should not cost a generation
             rig = bpy.data.objects.get(args.rig)

@@ -80,6 +80,7 @@ class GenerateParams:
     seconds: float = 0.0          # 0: the scene's frame range
     foot_lock: bool = True
     use_melody: bool = True       # False: random dance
+    melody_source: str = "curve"  # "music" (from audio/MIDI: mapped by distribution) or "curve" (drawn)
     start_frame: int = None
 
 
@@ -103,7 +104,8 @@ def generation_steps(context, p, armature=None, seed_motion=None):
         n = int(round(seconds * model.fps))
         line = melody_curve.sample(scene, n, model.fps, start)    # raises MelodyError on an empty curve
     motions = yield from synth.generate_steps(p.style, seconds, p.seed, p.takes, p.temperature, line,
-                                              seed_motion, p.foot_lock, model, control_gain=p.control_gain)
+                                              seed_motion, p.foot_lock, model, control_gain=p.control_gain,
+                                              melody_source=p.melody_source)
     arm = armature if armature is not None and bake.skeleton_of(armature) is not None else None
     if arm is None:
         arm = bake.create_armature(context, model.skel, name="DanceRig")
@@ -152,7 +154,7 @@ def continue_take(context, arm_obj, p, extra_seconds):
     if p.use_melody:
         line = melody_curve.sample(context.scene, int(round(total * model.fps)), model.fps, cont_start)
     m = synth.generate(q.style, total, q.seed, 1, q.temperature, line, seed, q.foot_lock, model,
-                       control_gain=q.control_gain)[0]
+                       control_gain=q.control_gain, melody_source=q.melody_source)[0]
     # place the continuation where the seed frames were: heading and position of the old take
     from .core import quat as Q
     h_old = Q.yaw(rot_m[-model.seed_frames, 0])

@@ -17,7 +17,8 @@ def _settings(context):
 def _params(s, use_melody=None):
     return dance_scene.GenerateParams(style=s.style, seed=s.seed, takes=s.takes, temperature=s.temperature,
                                       control_gain=s.melody_follow, seconds=s.seconds, foot_lock=s.foot_lock,
-                                      use_melody=(s.source != "NONE") if use_melody is None else use_melody)
+                                      use_melody=(s.source != "NONE") if use_melody is None else use_melody,
+                                      melody_source="music" if s.source in ("AUDIO", "MIDI") else "curve")
 
 
 class Guarded:

@@ -48,9 +48,11 @@ class DanceBoneMapItem(bpy.types.PropertyGroup):
 class DanceSynthSettings(bpy.types.PropertyGroup):
     source: EnumProperty(name="Source", items=[
         ("NONE", "None (random)", "Random dance: no melody control"),
-        ("AUDIO", "Audio", "Music melody line from an audio file (wav/mp3/ogg/flac)"),
-        ("MIDI", "MIDI", "Melody line from MIDI note onsets"),
-        ("DRAWN", "Drawn", "A melody line drawn or edited in the Graph Editor"),
+        ("AUDIO", "Audio", "Music melody line from an audio file (wav/mp3/ogg/flac); its louder and quieter "
+                           "moments map onto the style's speeds by rank"),
+        ("MIDI", "MIDI", "Melody line from MIDI note onsets, mapped like audio"),
+        ("DRAWN", "Drawn", "A melody line drawn or edited in the Graph Editor; its range maps linearly onto "
+                           "the style's"),
     ], default="AUDIO")
     audio_path: StringProperty(name="Audio", subtype="FILE_PATH")
     midi_path: StringProperty(name="MIDI", subtype="FILE_PATH")

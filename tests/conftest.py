@@ -34,7 +34,10 @@ def tiny_weights(path, seed=0):
     meta = {"format_version": W.FORMAT_VERSION, "config": cfg, "fps": 30.0, "skeleton": skel.to_dict(),
             "feature_layout": layout(J), "norm_mean": [0.0] * D, "norm_std": [1.0] * D, "control_scale": 1.0,
             "styles": ["waltz", "salsa"],
-            "melody_stats": {s: {"mean": 3.0, "std": 1.0, "p05": 1.5, "p95": 5.0} for s in ("waltz", "salsa")},
+            # waltz with the quantiles music is matched to, salsa without (an older file's stats)
+            "melody_stats": {"waltz": {"mean": 3.0, "std": 1.0, "p05": 1.5, "p95": 5.0,
+                                       "quantiles": list(np.linspace(1.2, 5.6, 21) ** 1.1)},
+                             "salsa": {"mean": 3.0, "std": 1.0, "p05": 1.5, "p95": 5.0}},
             "data_summary": {"note": "random test weights"}}
     W.save(path, tensors, meta)
     return path

@@ -81,10 +81,39 @@ def test_fit_to_style_maps_percentiles():
     assert np.isclose(np.percentile(out, 5), 2.0) and np.isclose(np.percentile(out, 95), 6.0)
 
 
+QSTATS = {"mean": 3.0, "p05": 2.0, "p95": 6.0, "quantiles": list(np.linspace(1.0, 9.0, 21) ** 1.3)}
+
+
+def test_match_to_style_gives_the_style_distribution_in_the_curve_order():
+    rng = np.random.default_rng(0)
+    x = np.exp(rng.normal(0, 1, 4001))                 # skewed, like an onset envelope
+    out = melody.match_to_style(x, QSTATS)
+    # the style's percentiles come out (against numpy's percentile as the reference) ...
+    assert np.allclose(np.percentile(out, melody.QUANTILE_LEVELS), QSTATS["quantiles"], rtol=2e-3)
+    # ... in the curve's order (louder stays faster; the ranks beyond 1..99 % hold the ends)
+    by_x = out[np.argsort(x)]
+    assert np.all(np.diff(by_x) >= 0) and np.all(np.diff(by_x[41:-41]) > 0)
+    # a positive scale and offset of the curve changes nothing (the display normalises it)
+    assert np.allclose(melody.match_to_style(3.0 * x + 2.0, QSTATS), out)
+
+
+def test_match_to_style_ties_flat_curves_and_older_stats():
+    q = np.asarray(QSTATS["quantiles"])
+    out = melody.match_to_style([0, 0, 0, 1, 2], QSTATS)          # the three zeros share ranks 0..2
+    assert out[0] == out[1] == out[2] == np.interp(25.0, melody.QUANTILE_LEVELS, q)
+    assert out[-1] == q[-1] and out[3] == np.interp(75.0, melody.QUANTILE_LEVELS, q)
+    assert np.all(melody.match_to_style(np.full(50, 0.4), QSTATS) == 3.0)      # silence: the style's mean
+    plain = {k: v for k, v in QSTATS.items() if k != "quantiles"}
+    x = np.linspace(0, 1, 200)
+    assert np.array_equal(melody.match_to_style(x, plain), melody.fit_to_style(x, plain))
+
+
 @pytest.mark.parametrize("bad", [[], [np.nan, 1.0], [np.inf]])
 def test_bad_curves_raise(bad):
     with pytest.raises(MelodyError):
         melody.fit_to_style(bad, {"mean": 3.0, "p05": 2.0, "p95": 6.0})
+    with pytest.raises(MelodyError):
+        melody.match_to_style(bad, QSTATS)
 
 
 def test_midi_melody_line_peaks_at_notes(tmp_path):

@@ -289,6 +289,27 @@ def test_cli_melody_follow_reaches_the_model(tmp_path, tiny_weights_path):
     assert outs[0] != outs[1]
 
 
+def test_music_lines_map_by_distribution_and_curves_linearly(tmp_path, tiny_weights_path):
+    """The core CLI asks for --audio/--midi lines through melody.match_to_style and for a --melody CSV
+    (a drawn curve) through fit_to_style; generate() refuses an unknown source."""
+    import argparse
+    from dance_synth_addon.core import cli, melody
+    ap = argparse.ArgumentParser()
+    cli.add_generate_args(ap)
+    csv = tmp_path / "m.csv"
+    csv.write_text("".join(f"{t / 30:.4f},{np.sin(t / 9) ** 2:.4f}\n" for t in range(90)))
+    for src, fit in (("--midi", melody.match_to_style), ("--melody", melody.fit_to_style)):
+        path = os.path.join(ROOT, "examples", "example_song.mid") if src == "--midi" else str(csv)
+        a = ap.parse_args([src, path, "--style", "waltz", "--seconds", "3", "--weights", tiny_weights_path])
+        model, takes = cli.run_generate(a)
+        line, _ = cli.melody_from_args(a, model.fps)
+        assert np.allclose(takes[0].requested, fit(line[:90], model.melody_stats["waltz"]))
+    assert not np.allclose(melody.match_to_style(line[:90], model.melody_stats["waltz"]),
+                           melody.fit_to_style(line[:90], model.melody_stats["waltz"]))     # the two differ here
+    with pytest.raises(InputError, match="melody source"):
+        synth.generate("waltz", 2.0, model=model, melody=line[:60], melody_source="audio")
+
+
 def test_smooth_noise_is_unit_variance_and_order_two_is_smoother():
     def run(order, rho, n=3000):
         noise = synth.SmoothNoise([np.random.default_rng([5, k]) for k in range(2)], 64, rho, order)

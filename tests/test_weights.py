@@ -34,6 +34,10 @@ def rewrite(src, dst, edit_meta=None, edit_tensors=None):
     (None, lambda t: t.update({"in1.weight": t["in1.weight"][:, :, :2]}), "in1.weight' has shape"),
     (None, lambda t: t["head.weight"].__setitem__((0, 0), np.nan), "non-finite"),
     (lambda m: m.update(norm_std=[0.0] * len(m["norm_std"])), None, "norm_std must be positive"),
+    (lambda m: m["melody_stats"]["waltz"].update(quantiles=[1.0, 2.0]), None, "melody quantiles of 'waltz'"),
+    (lambda m: m["melody_stats"]["waltz"].update(quantiles=list(np.linspace(5, 1, 21))), None, "non-decreasing"),
+    (lambda m: m["melody_stats"]["waltz"].update(quantiles=[float("nan")] * 21), None, "finite"),
+    (lambda m: m["melody_stats"]["waltz"].update(quantiles="fast"), None, "malformed meta"),
     (lambda m: m["config"].update(res_kernel=3), lambda t: [t.update({k: np.concatenate([v, v[:, :, :1]], 2)})
                                                             for k, v in list(t.items()) if k.endswith("dil.weight")],
      "res_kernel 3"),

@@ -405,12 +405,14 @@ def tang_songs(seqs, valid, sr=22050, from_dance_start=True, data_dir=DATA_DIR):
 
 
 def melody_stats(seqs, styles=STYLES):
-    """Per style: mean, std, 5th/95th percentile of the dance melody line (training split)."""
+    """Per style: mean, std, 5th/95th percentile and the percentiles at melody.QUANTILE_LEVELS
+    (what melody.match_to_style maps music onto) of the dance melody line (training split)."""
     out = {}
     for st in styles:
         v = np.concatenate([d["melody"] for d in seqs if d["style"] == st and not d["valid"]] or [np.zeros(1)])
         out[st] = {"mean": float(v.mean()), "std": float(v.std()), "p05": float(np.percentile(v, 5)),
-                   "p95": float(np.percentile(v, 95))}
+                   "p95": float(np.percentile(v, 95)),
+                   "quantiles": [float(q) for q in np.percentile(v, melody.QUANTILE_LEVELS)]}
     return out
 
 

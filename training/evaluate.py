@@ -348,7 +348,8 @@ def make_clips(cfg, model, ac, seqs, songs, skel, log=print):
                     [("ours", None), ("ours, open loop", 0.0)]
                 for method, gain in variants:
                     ms = synth.generate(style, cfg.seconds, seed=cfg.seed * 1000 + g * 10 + mid + 1, takes=cfg.takes,
-                                        melody=curve, seed_motion=seed_feats, model=model, control_gain=gain)
+                                        melody=curve, seed_motion=seed_feats, model=model, control_gain=gain,
+                                        melody_source="music")
                     for mo in ms:
                         x = features.encode(skel, mo.local_rot, mo.root_pos, fps)
                         clips.append(Clip(method, mode, style, g, mid, x, positions(skel, mo.local_rot, mo.root_pos),
@@ -506,7 +507,7 @@ def melody_consistency(cfg, model, seqs, songs, gains=(None, 0.0)):
             r = {}
             for g in gains:
                 ms = synth.generate(style, cfg.seconds, seed=cfg.seed + 7, takes=cfg.takes, melody=curve, model=model,
-                                    control_gain=g)
+                                    control_gain=g, melody_source="music" if kind == "music" else "curve")
                 r["default" if g is None else f"gain {g:g}"] = float(np.mean([m.info.get("melody_r", np.nan) for m in ms]))
             rows.append({"kind": kind, "curve": name, "style": style, "r": r})
     return rows

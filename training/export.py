@@ -1,9 +1,12 @@
 """Checkpoint -> the add-on's weights file (dance_synth_addon/weights/tclstm.npz), DESIGN.md format.
 
     python training/export.py runs/cpu/last.pt [--out dance_synth_addon/weights/tclstm.npz]
+    python training/export.py --refresh-melody-stats dance_synth_addon/weights/tclstm.npz
 
 Besides the tensors it stores seed clips: 30-frame snippets of training dances per style (the
-model needs real past frames to start from), and the melody statistics per style.
+model needs real past frames to start from), and the melody statistics per style (computed from
+the data here, data.melody_stats). --refresh-melody-stats rewrites only those statistics of an
+existing weights file (same tensors), e.g. after data.melody_stats gained a field.
 """
 import argparse
 import os
@@ -61,6 +64,7 @@ def export(ckpt_path, out_path, data_dir=data_mod.DATA_DIR, log=print):
     tensors["seeds"] = clips
     tensors["seed_styles"] = ids
     meta = build_meta(ck)
+    meta["melody_stats"] = data_mod.melody_stats(seqs, cfg["styles"])
     wmod.save(out_path, tensors, meta)
     size = os.path.getsize(out_path)
     log(f"wrote {out_path}: {size / 2**20:.1f} MB, {sum(v.size for v in tensors.values()) / 1e6:.2f} M values, "
@@ -70,10 +74,32 @@ def export(ckpt_path, out_path, data_dir=data_mod.DATA_DIR, log=print):
     return out_path
 
 
+def refresh_melody_stats(path, data_dir=data_mod.DATA_DIR, log=print):
+    """Recompute the melody statistics of weights file `path` from the data and rewrite it. The
+    fields it already had must come out the same (same data, same split), or this refuses."""
+    tensors, meta = wmod.load(path)
+    _, seqs, _ = data_mod.load_dataset(meta["fps"], data_dir, log=lambda *_: None)
+    new = data_mod.melody_stats(seqs, meta["styles"])
+    for st, old in meta["melody_stats"].items():
+        for k, v in old.items():
+            if not np.allclose(v, new[st][k], rtol=1e-5, atol=1e-6):
+                raise SystemExit(f"{path}: melody {k} of {st} is {v} in the file but {new[st][k]} from the data "
+                                 "here: not the data it was trained on")
+    meta["melody_stats"] = new
+    wmod.save(path, tensors, meta)
+    log(f"rewrote the melody statistics of {path} ({', '.join(sorted(new[meta['styles'][0]]))})")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
-    ap.add_argument("checkpoint")
+    ap.add_argument("checkpoint", nargs="?")
     ap.add_argument("--out", default=wmod.DEFAULT_PATH)
     ap.add_argument("--data-dir", default=data_mod.DATA_DIR)
+    ap.add_argument("--refresh-melody-stats", metavar="WEIGHTS", help="rewrite this file's melody statistics only")
     a = ap.parse_args()
-    export(a.checkpoint, a.out, a.data_dir)
+    if a.refresh_melody_stats:
+        refresh_melody_stats(a.refresh_melody_stats, a.data_dir)
+    elif a.checkpoint:
+        export(a.checkpoint, a.out, a.data_dir)
+    else:
+        ap.error("give a checkpoint to export, or --refresh-melody-stats WEIGHTS")

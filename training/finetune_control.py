@@ -61,14 +61,15 @@ def training_songs(seqs, fps):
 
 
 def music_requests(rt, style, songs, B, share, rng):
-    """Per take, with probability `share`, a window of a random song mapped onto the style as
-    synthesis maps a music line (synth.requested_line); otherwise None."""
+    """Per take, with probability `share`, a window of a random song mapped linearly onto the style
+    (synth.requested_line's "curve" mapping: the shipped weights' recipe, from before synthesis
+    mapped music by distribution); otherwise None."""
     out = []
     for _ in range(B):
         line = songs[int(rng.integers(len(songs)))] if songs and rng.random() < share else None
         if line is not None and len(line) > WINDOW:
             s = int(rng.integers(len(line) - WINDOW))
-            line = synth.requested_line(rt, style, line[s:s + WINDOW], WINDOW)
+            line = synth.requested_line(rt, style, line[s:s + WINDOW], WINDOW, source="curve")
         out.append(line if line is not None and len(line) == WINDOW else None)
     return out
 
@@ -155,11 +156,12 @@ def quick_r(rt, seqs):
     y, sr = audio.load(os.path.join(ROOT, "examples", "example_song.wav"))
     music = melody.music_melody_line(y, sr, rt.fps)
     n = int(20 * rt.fps)
-    cases = [("waltz", music[:n]), ("salsa", music[:n])]
-    cases += [(d["style"], d["melody"][:n].astype(np.float64)) for d in seqs
+    cases = [("waltz", music[:n], "music"), ("salsa", music[:n], "music")]
+    cases += [(d["style"], d["melody"][:n].astype(np.float64), "curve") for d in seqs
               if d["valid"] and not d["mirrored"] and d["name"] in ("DANCE_W_23", "60_14")]
-    rs = [m.info["melody_r"] for st, line in cases
-          for m in synth.generate(st, len(line) / rt.fps, seed=1, takes=2, melody=line, model=rt, foot_lock=False)]
+    rs = [m.info["melody_r"] for st, line, source in cases
+          for m in synth.generate(st, len(line) / rt.fps, seed=1, takes=2, melody=line, model=rt, foot_lock=False,
+                                  melody_source=source)]
     return float(np.mean(rs))
 
 

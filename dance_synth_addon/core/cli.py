@@ -55,7 +55,8 @@ def run_generate(args, log=print):
         n = int(round(seconds * model.fps))
         line = line[:n] if len(line) >= n else np.concatenate([line, np.full(n - len(line), line[-1])])
     takes = synth.generate(args.style, seconds, seed=args.seed, takes=args.takes, temperature=args.temperature,
-                           control_gain=args.melody_follow, melody=line, foot_lock=not args.no_foot_lock, model=model)
+                           control_gain=args.melody_follow, melody=line, foot_lock=not args.no_foot_lock, model=model,
+                           melody_source="music" if (args.audio or args.midi) else "curve")
     return model, takes
 
 

@@ -80,6 +80,33 @@ def fit_to_style(curve, stats):
     return np.maximum(out, 0.0)  # a speed sum is never negative
 
 
+QUANTILE_LEVELS = (1.0,) + tuple(float(q) for q in range(5, 100, 5)) + (99.0,)   # percent; the weights store these
+
+
+def match_to_style(curve, stats):
+    """Map a music melody line onto a style by distribution (quantile matching): each frame takes
+    the style's dance melody value at the frame's rank in the curve (ties share their mean rank).
+
+    Onset strength is spiky and in arbitrary units, so its linear map (fit_to_style) asks for the
+    style's top speeds in short bursts and crowds the rest near the bottom; this keeps the music's
+    order of louder and quieter moments and gives the request the distribution of the style's own
+    melody lines (stats["quantiles"], at QUANTILE_LEVELS, from the training data). Ranks beyond the
+    1st..99th percentile hold those ends. A flat curve (silence) maps onto the style's mean; stats
+    without quantiles (older weights files) fall back to fit_to_style.
+    """
+    c = check_curve(curve)
+    q = stats.get("quantiles")
+    if q is None:
+        return fit_to_style(c, stats)
+    if np.ptp(c) < 1e-9:
+        return np.full_like(c, float(stats["mean"]))
+    values, inverse = np.unique(c, return_inverse=True)
+    first = np.concatenate([[0], np.cumsum(np.bincount(inverse))])      # rank of each value's first frame
+    mean_rank = (first[:-1] + first[1:] - 1) / 2.0
+    pct = mean_rank[inverse] / (len(c) - 1) * 100.0
+    return np.interp(pct, QUANTILE_LEVELS, np.asarray(q, dtype=np.float64))
+
+
 def resample_curve(times, values, fps, n_frames):
     """Sample a curve given at `times` (s) at the model rate; holds the ends."""
     times = check_curve(times, "curve times")

@@ -127,15 +127,26 @@ def _check_params(model, style, seconds, takes, temperature):
     return seconds
 
 
-def requested_line(model, style, melody, n_frames):
-    """A relative melody curve at the model rate -> the requested dance melody line (style units)."""
+MELODY_SOURCES = ("curve", "music")
+
+
+def requested_line(model, style, melody, n_frames, source="curve"):
+    """A relative melody curve at the model rate -> the requested dance melody line (style units).
+
+    source "curve" (drawn, preset, CSV): the curve's 5th..95th percentile range maps linearly onto
+    the style's (melody.fit_to_style), so the drawn shape is what is asked for. "music" (audio or
+    MIDI melody lines, whose units are arbitrary): mapped by distribution (melody.match_to_style).
+    """
+    if source not in MELODY_SOURCES:
+        raise InputError(f"melody source must be one of {', '.join(MELODY_SOURCES)}, got {source!r}")
     v = melody_mod.check_curve(melody)
     if len(v) != n_frames:  # stretch/hold so the curve covers the dance
         if len(v) > n_frames:
             v = v[:n_frames]
         else:
             v = np.concatenate([v, np.full(n_frames - len(v), v[-1])])
-    return melody_mod.fit_to_style(v, model.melody_stats[style])
+    fit = melody_mod.match_to_style if source == "music" else melody_mod.fit_to_style
+    return fit(v, model.melody_stats[style])
 
 
 NOISE_CORRELATION = 0.9   # pole of the sampling-noise filter (see SmoothNoise)
@@ -332,10 +343,10 @@ class ControlLoop:
 
 def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
              foot_lock=True, model=None, progress=None, cancel=None, noise_correlation=NOISE_CORRELATION,
-             control_gain=None, noise_order=None, noise_follow=None):
+             control_gain=None, noise_order=None, noise_follow=None, melody_source="curve"):
     """Make `takes` dances of `seconds` in `style` (see generate_steps); returns [Motion]."""
     it = generate_steps(style, seconds, seed, takes, temperature, melody, seed_motion, foot_lock, model,
-                        noise_correlation, control_gain, noise_order, noise_follow)
+                        noise_correlation, control_gain, noise_order, noise_follow, melody_source)
     while True:
         try:
             frac = next(it)
@@ -352,11 +363,12 @@ def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed
 
 def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
                    foot_lock=True, model=None, noise_correlation=NOISE_CORRELATION, control_gain=None,
-                   noise_order=None, noise_follow=None):
+                   noise_order=None, noise_follow=None, melody_source="curve"):
     """Generator form of generate(): yields progress fractions, returns [Motion] (StopIteration.value).
 
     melody: None (random dance) or a relative curve sampled at the model fps (music, MIDI or
-    drawn melody line); its own range maps onto the style's melody range.
+    drawn melody line), mapped onto the style's melody range as `melody_source` says ("curve":
+    linearly, "music": by distribution; see requested_line).
     seed_motion: None (seed clips from the training data, chosen by `seed`) or (seed_frames, D)
     feature frames (see seed_from_motion). Same inputs + same seed -> same motion, bit for bit.
     Each frame is sampled from the predicted N(mu, (temperature * sigma)^2); the standard normal
@@ -392,7 +404,7 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
     # control: the parts known in advance (requested trend, control flag, style) are precomputed;
     # the melody feedback is added per frame, closed-loop (see ControlLoop)
     on = 1.0 if melody is not None else 0.0
-    target = requested_line(model, style, melody, T) if melody is not None else None
+    target = requested_line(model, style, melody, T, melody_source) if melody is not None else None
     loop = ControlLoop(model, target, CONTROL_GAIN if control_gain is None else control_gain, style,
                        NOISE_FOLLOW if noise_follow is None else noise_follow) \
         if target is not None else None

@@ -10,6 +10,7 @@ import numpy as np
 
 from .errors import WeightsError
 from .features import layout
+from .melody import QUANTILE_LEVELS
 
 FORMAT_VERSION = 1
 DEFAULT_PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "weights", "tclstm.npz")
@@ -71,6 +72,12 @@ def validate(tensors, meta, name="weights"):
     for st in meta["styles"]:
         if st not in meta["melody_stats"]:
             raise WeightsError(f"{name}: no melody statistics for style {st!r}")
+        q = meta["melody_stats"][st].get("quantiles")      # optional: older files map music linearly
+        if q is not None:
+            q = np.asarray(q, dtype=np.float64)
+            if q.shape != (len(QUANTILE_LEVELS),) or not np.all(np.isfinite(q)) or np.any(np.diff(q) < 0):
+                raise WeightsError(f"{name}: melody quantiles of {st!r} must be {len(QUANTILE_LEVELS)} finite, "
+                                   "non-decreasing numbers")
     if "seeds" in tensors:
         seeds = tensors["seeds"]
         if seeds.ndim != 3 or seeds.shape[2] != D or "seed_styles" not in tensors \
