@@ -87,10 +87,11 @@ def match_to_style(curve, stats):
     """Map a music melody line onto a style by distribution (quantile matching): each frame takes
     the style's dance melody value at the frame's rank in the curve (ties share their mean rank).
 
-    Onset strength is spiky and in arbitrary units, so its linear map (fit_to_style) asks for the
-    style's top speeds in short bursts and crowds the rest near the bottom; this keeps the music's
-    order of louder and quieter moments and gives the request the distribution of the style's own
-    melody lines (stats["quantiles"], at QUANTILE_LEVELS, from the training data). Ranks beyond the
+    Onset strength is in arbitrary units and unevenly spread, so its linear map (fit_to_style)
+    leaves most frames in a narrow band (the example song in waltz: a plateau near the style's 95th
+    percentile with small ripples); this keeps the music's order of louder and quieter moments and
+    gives the request the distribution of the style's own melody lines (stats["quantiles"], at
+    QUANTILE_LEVELS, from the training data). Ranks beyond the
     1st..99th percentile hold those ends. A flat curve (silence) maps onto the style's mean; stats
     without quantiles (older weights files) fall back to fit_to_style.
     """
