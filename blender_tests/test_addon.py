@@ -6,7 +6,7 @@ import bpy
 import numpy as np
 import pytest
 
-from conftest import EXAMPLE_MID, EXAMPLE_WAV, ROOT, scene_state
+from conftest import EXAMPLE_MID, EXAMPLE_WAV, scene_state
 
 
 def test_register_unregister_twice():
@@ -55,10 +55,11 @@ def test_load_audio_writes_the_core_melody_line(addon):
     y, sr = audio.load(EXAMPLE_WAV)
     assert sc.frame_end - sc.frame_start + 1 == round(len(y) / sr * fps)
     model = synth.load_model()
-    core_line = melody.normalize_display(melody.music_melody_line(y, sr, model.fps))
+    core_line = melody.rank_curve(melody.music_melody_line(y, sr, model.fps))
     curve = melody_curve.sample(sc, len(core_line), model.fps)
     print(f"melody curve vs core line: max |diff| {np.abs(curve - core_line).max():.2e}")
-    assert np.abs(curve - core_line).max() < 0.02 * core_line.max()   # curve keyed per scene frame (24 fps)
+    # keyed per scene frame (24 fps) and read back at 30: the rank curve is steep where many frames are close
+    assert np.abs(curve - core_line).max() < 0.03 * core_line.max()
 
 
 def test_operators_on_a_fresh_scene(addon):
@@ -68,7 +69,9 @@ def test_operators_on_a_fresh_scene(addon):
     assert bpy.ops.dance_synth.melody_preset() == {"FINISHED"}
     s.melody_scale, s.melody_offset = 2.0, 0.1
     assert bpy.ops.dance_synth.melody_scale() == {"FINISHED"}
+    assert s.source == "DRAWN"                  # a preset is no longer the song's line
     assert bpy.ops.dance_synth.melody_reset() == {"FINISHED"}
+    assert s.source == "MIDI"
     s.style, s.seconds, s.takes = "rumba", 3.0, 2
     assert bpy.ops.dance_synth.generate() == {"FINISHED"}
     arm = s.armature

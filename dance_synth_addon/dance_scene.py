@@ -29,7 +29,7 @@ def load_audio(context, path, add_strip=True):
     path = bpy.path.abspath(path)
     model = synth.load_model()
     y, sr = audio.load(path)                                     # raises AudioError
-    line = melody.normalize_display(melody.music_melody_line(y, sr, model.fps))
+    line = melody.rank_curve(melody.music_melody_line(y, sr, model.fps))   # as synthesis reads music
     seconds = len(y) / sr
     if add_strip:
         se = scene.sequence_editor or scene.sequence_editor_create()
@@ -46,7 +46,7 @@ def load_midi(context, path):
     path = bpy.path.abspath(path)
     model = synth.load_model()
     times, vel = midi.read_notes(path)                            # raises MidiError
-    line = melody.normalize_display(melody.notes_melody_line(times, vel, model.fps))
+    line = melody.rank_curve(melody.notes_melody_line(times, vel, model.fps))
     seconds = len(line) / model.fps
     _set_range(scene, seconds)
     melody_curve.write_line(scene, line, line_fps=model.fps)

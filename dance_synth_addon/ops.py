@@ -72,12 +72,15 @@ class DANCE_SYNTH_OT_melody_reset(Guarded, bpy.types.Operator):
 
     def run(self, context):
         s = _settings(context)
-        if s.source == "MIDI" and s.midi_path:
+        # the MIDI file when it is the source or the only file; else the audio file
+        if s.midi_path and (s.source == "MIDI" or not s.audio_path):
             dance_scene.load_midi(context, s.midi_path)
+            s.source = "MIDI"                 # the song's line again: mapped by rank
         elif s.audio_path:
             has_strip = any(st.get("dance_synth_song") for st in
                             (context.scene.sequence_editor.strips if context.scene.sequence_editor else []))
             dance_scene.load_audio(context, s.audio_path, add_strip=not has_strip)
+            s.source = "AUDIO"
         else:
             raise InputError("no audio or MIDI file loaded")
 
@@ -91,8 +94,7 @@ class DANCE_SYNTH_OT_melody_preset(Guarded, bpy.types.Operator):
     def run(self, context):
         s = _settings(context)
         dance_scene.apply_preset(context, s.preset, s.preset_tempo, s.seed)
-        if s.source == "NONE":
-            s.source = "DRAWN"
+        s.source = "DRAWN"          # the curve is no longer the song's: it maps linearly now
 
 
 class DANCE_SYNTH_OT_melody_scale(Guarded, bpy.types.Operator):
@@ -144,7 +146,9 @@ class DANCE_SYNTH_OT_melody_draw(bpy.types.Operator):
             except DanceSynthError as e:
                 self.report({"ERROR"}, str(e))
                 return {"CANCELLED"}
-            _settings(context).source = "DRAWN"
+            s = _settings(context)
+            if s.source == "NONE":  # an edited song or MIDI line stays one (mapped by rank)
+                s.source = "DRAWN"
             context.area.tag_redraw()
             return {"FINISHED"}
         return {"RUNNING_MODAL"}

@@ -99,6 +99,8 @@ def test_match_to_style_gives_the_style_distribution_in_the_curve_order():
 
 def test_match_to_style_ties_flat_curves_and_older_stats():
     q = np.asarray(QSTATS["quantiles"])
+    assert np.array_equal(melody.rank_curve([0, 0, 0, 1, 2]), [0.25, 0.25, 0.25, 0.75, 1.0])
+    assert np.all(melody.rank_curve(np.full(9, 2.0)) == 0.5)
     out = melody.match_to_style([0, 0, 0, 1, 2], QSTATS)          # the three zeros share ranks 0..2
     assert out[0] == out[1] == out[2] == np.interp(25.0, melody.QUANTILE_LEVELS, q)
     assert out[-1] == q[-1] and out[3] == np.interp(75.0, melody.QUANTILE_LEVELS, q)

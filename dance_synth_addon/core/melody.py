@@ -101,11 +101,19 @@ def match_to_style(curve, stats):
         return fit_to_style(c, stats)
     if np.ptp(c) < 1e-9:
         return np.full_like(c, float(stats["mean"]))
-    values, inverse = np.unique(c, return_inverse=True)
+    return np.interp(100.0 * rank_curve(c), QUANTILE_LEVELS, np.asarray(q, dtype=np.float64))
+
+
+def rank_curve(curve):
+    """Each frame's rank in the curve, 0 (lowest) .. 1 (highest); equal values share their mean rank.
+    What the Graph Editor shows of a music line: match_to_style asks for the style's melody value
+    at this rank, so the curve on screen is the request up to the style's own scale."""
+    c = check_curve(curve)
+    if len(c) < 2 or np.ptp(c) < 1e-9:
+        return np.full_like(c, 0.5)
+    _, inverse = np.unique(c, return_inverse=True)
     first = np.concatenate([[0], np.cumsum(np.bincount(inverse))])      # rank of each value's first frame
-    mean_rank = (first[:-1] + first[1:] - 1) / 2.0
-    pct = mean_rank[inverse] / (len(c) - 1) * 100.0
-    return np.interp(pct, QUANTILE_LEVELS, np.asarray(q, dtype=np.float64))
+    return ((first[:-1] + first[1:] - 1) / 2.0)[inverse] / (len(c) - 1)
 
 
 def resample_curve(times, values, fps, n_frames):
@@ -276,8 +284,3 @@ def preset_curve(kind, n_frames, fps, tempo_bpm=120.0, seed=0):
     raise MelodyError(f"unknown preset {kind!r}; one of {', '.join(PRESETS)}")
 
 
-def normalize_display(line):
-    """Scale a music/MIDI melody line to about 0..1 (its 95th percentile -> 1) for editing."""
-    v = check_curve(line)
-    p = np.percentile(v, 95.0)
-    return v / p if p > 1e-12 else v
