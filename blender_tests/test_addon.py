@@ -93,11 +93,17 @@ def test_operators_on_a_fresh_scene(addon):
 
 def test_melody_source_decides_how_the_curve_maps_onto_the_style(addon):
     """Audio and MIDI lines are asked for by distribution, a drawn curve linearly (synth.requested_line)."""
-    from dance_synth_addon import ops
+    from dance_synth_addon import dance_scene, ops
     s = bpy.context.scene.dance_synth
     for src, want in (("AUDIO", "music"), ("MIDI", "music"), ("DRAWN", "curve")):
         s.source = src
         assert ops._params(s).melody_source == want
+    # the scene jobs record what they wrote, for scripts that call them without the operators
+    s.source = "NONE"
+    dance_scene.load_midi(bpy.context, EXAMPLE_MID)
+    assert dance_scene.melody_source_of(s) == "music" and s.source == "MIDI"
+    dance_scene.apply_preset(bpy.context, "PULSES")
+    assert dance_scene.melody_source_of(s) == "curve" and s.source == "DRAWN"
 
 
 def test_generate_never_overwrites_actions(addon):

@@ -38,6 +38,7 @@ def load_audio(context, path, add_strip=True):
         strip["dance_synth_song"] = True
     _set_range(scene, seconds)
     melody_curve.write_line(scene, line, line_fps=model.fps)
+    scene.dance_synth.source = "AUDIO"
     return seconds
 
 
@@ -50,6 +51,7 @@ def load_midi(context, path):
     seconds = len(line) / model.fps
     _set_range(scene, seconds)
     melody_curve.write_line(scene, line, line_fps=model.fps)
+    scene.dance_synth.source = "MIDI"
     return seconds
 
 
@@ -59,6 +61,7 @@ def apply_preset(context, kind, tempo=120.0, seed=0):
     n = max(2, int(round((scene.frame_end - scene.frame_start + 1) / scene_fps(scene) * model.fps)))
     line = melody.preset_curve(kind, n, model.fps, tempo, seed)
     melody_curve.write_line(scene, line, line_fps=model.fps)
+    scene.dance_synth.source = "DRAWN"      # no longer the song's line: it maps linearly
 
 
 def scale_curve(context, scale, offset):
@@ -80,8 +83,14 @@ class GenerateParams:
     seconds: float = 0.0          # 0: the scene's frame range
     foot_lock: bool = True
     use_melody: bool = True       # False: random dance
-    melody_source: str = "curve"  # "music" (from audio/MIDI: mapped by distribution) or "curve" (drawn)
+    melody_source: str = None     # "music" (audio/MIDI: mapped by rank), "curve" (drawn: linearly);
+    #                               None: from the scene's Source setting (melody_source_of)
     start_frame: int = None
+
+
+def melody_source_of(settings):
+    """The scene's Source setting -> how synthesis maps its melody curve (synth.requested_line)."""
+    return "music" if settings.source in ("AUDIO", "MIDI") else "curve"
 
 
 def resolve_seconds(scene, p):
@@ -105,7 +114,7 @@ def generation_steps(context, p, armature=None, seed_motion=None):
         line = melody_curve.sample(scene, n, model.fps, start)    # raises MelodyError on an empty curve
     motions = yield from synth.generate_steps(p.style, seconds, p.seed, p.takes, p.temperature, line,
                                               seed_motion, p.foot_lock, model, control_gain=p.control_gain,
-                                              melody_source=p.melody_source)
+                                              melody_source=p.melody_source or melody_source_of(scene.dance_synth))
     arm = armature if armature is not None and bake.skeleton_of(armature) is not None else None
     if arm is None:
         arm = bake.create_armature(context, model.skel, name="DanceRig")
@@ -154,7 +163,8 @@ def continue_take(context, arm_obj, p, extra_seconds):
     if p.use_melody:
         line = melody_curve.sample(context.scene, int(round(total * model.fps)), model.fps, cont_start)
     m = synth.generate(q.style, total, q.seed, 1, q.temperature, line, seed, q.foot_lock, model,
-                       control_gain=q.control_gain, melody_source=q.melody_source)[0]
+                       control_gain=q.control_gain,
+                       melody_source=q.melody_source or melody_source_of(context.scene.dance_synth))[0]
     # place the continuation where the seed frames were: heading and position of the old take
     from .core import quat as Q
     h_old = Q.yaw(rot_m[-model.seed_frames, 0])

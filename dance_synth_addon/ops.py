@@ -18,7 +18,7 @@ def _params(s, use_melody=None):
     return dance_scene.GenerateParams(style=s.style, seed=s.seed, takes=s.takes, temperature=s.temperature,
                                       control_gain=s.melody_follow, seconds=s.seconds, foot_lock=s.foot_lock,
                                       use_melody=(s.source != "NONE") if use_melody is None else use_melody,
-                                      melody_source="music" if s.source in ("AUDIO", "MIDI") else "curve")
+                                      melody_source=dance_scene.melody_source_of(s))
 
 
 class Guarded:
@@ -46,7 +46,7 @@ class DANCE_SYNTH_OT_load_audio(Guarded, bpy.types.Operator, ImportHelper):
     def run(self, context):
         secs = dance_scene.load_audio(context, self.filepath)
         s = _settings(context)
-        s.audio_path, s.source = self.filepath, "AUDIO"
+        s.audio_path = self.filepath                       # load_audio set Source
         return f"Loaded {secs:.1f} s of audio; the melody line is on the scene's 'dance_melody' curve"
 
 
@@ -60,7 +60,7 @@ class DANCE_SYNTH_OT_load_midi(Guarded, bpy.types.Operator, ImportHelper):
     def run(self, context):
         secs = dance_scene.load_midi(context, self.filepath)
         s = _settings(context)
-        s.midi_path, s.source = self.filepath, "MIDI"
+        s.midi_path = self.filepath
         return f"Loaded {secs:.1f} s of MIDI"
 
 
@@ -74,13 +74,11 @@ class DANCE_SYNTH_OT_melody_reset(Guarded, bpy.types.Operator):
         s = _settings(context)
         # the MIDI file when it is the source or the only file; else the audio file
         if s.midi_path and (s.source == "MIDI" or not s.audio_path):
-            dance_scene.load_midi(context, s.midi_path)
-            s.source = "MIDI"                 # the song's line again: mapped by rank
+            dance_scene.load_midi(context, s.midi_path)         # sets Source back (mapped by rank)
         elif s.audio_path:
             has_strip = any(st.get("dance_synth_song") for st in
                             (context.scene.sequence_editor.strips if context.scene.sequence_editor else []))
             dance_scene.load_audio(context, s.audio_path, add_strip=not has_strip)
-            s.source = "AUDIO"
         else:
             raise InputError("no audio or MIDI file loaded")
 
@@ -93,8 +91,7 @@ class DANCE_SYNTH_OT_melody_preset(Guarded, bpy.types.Operator):
 
     def run(self, context):
         s = _settings(context)
-        dance_scene.apply_preset(context, s.preset, s.preset_tempo, s.seed)
-        s.source = "DRAWN"          # the curve is no longer the song's: it maps linearly now
+        dance_scene.apply_preset(context, s.preset, s.preset_tempo, s.seed)    # sets Source to Drawn
 
 
 class DANCE_SYNTH_OT_melody_scale(Guarded, bpy.types.Operator):
