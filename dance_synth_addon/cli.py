@@ -10,7 +10,7 @@ import sys
 import bpy
 
 from .core import bvh, synth
-from .core.cli import add_generate_args, melody_from_args, out_paths
+from .core.cli import add_generate_args, melody_from_args, melody_source_of_args, out_paths
 from .core.errors import DanceSynthError
 
 ENGINES = {"workbench": "BLENDER_WORKBENCH", "eevee": "BLENDER_EEVEE", "cycles": "CYCLES"}
@@ -70,7 +70,7 @@ def run(argv, log=print):
                                        temperature=args.temperature, control_gain=args.melody_follow,
                                        seconds=args.seconds or 0.0,
                                        foot_lock=not args.no_foot_lock, use_melody=use_melody,
-                                       melody_source="music" if (args.audio or args.midi) else "curve")
+                                       melody_source=melody_source_of_args(args))
         rig = None
         if args.rig:  # checked before generating: a typo should not cost a generation
             rig = bpy.data.objects.get(args.rig)

@@ -47,6 +47,11 @@ def melody_from_args(args, fps):
     return None, None
 
 
+def melody_source_of_args(args):
+    """--audio/--midi lines are music (mapped by rank), a --melody CSV a drawn curve (synth.requested_line)."""
+    return "music" if (args.audio or args.midi) else "curve"
+
+
 def run_generate(args, log=print):
     model = synth.load_model(args.weights)
     line, length = melody_from_args(args, model.fps)
@@ -56,7 +61,7 @@ def run_generate(args, log=print):
         line = line[:n] if len(line) >= n else np.concatenate([line, np.full(n - len(line), line[-1])])
     takes = synth.generate(args.style, seconds, seed=args.seed, takes=args.takes, temperature=args.temperature,
                            control_gain=args.melody_follow, melody=line, foot_lock=not args.no_foot_lock, model=model,
-                           melody_source="music" if (args.audio or args.midi) else "curve")
+                           melody_source=melody_source_of_args(args))
     return model, takes
 
 
