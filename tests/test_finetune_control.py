@@ -23,7 +23,7 @@ def test_finetune_runs_resumes_and_exports(tiny_weights_path, tmp_path):
     from dance_synth_addon.core import synth
     run = str(tmp_path / "ft")
     args = ["--run-dir", run, "--weights", tiny_weights_path, "--limit-seqs", "14", "--own-batch", "2",
-            "--eval-every", "2", "--max-iterations", "2", "--music-share", "1.0"]
+            "--eval-every", "2", "--max-iterations", "2", "--music-share", "1.0", "--music-map", "rank"]
     FT.main(args)    # every controlled take requests a song line (14 sequences reach DANCE_W_15, which has audio)
     r = rows(run)
     assert [x["iteration"] for x in r] == [1, 2]
@@ -43,4 +43,20 @@ def test_finetune_runs_resumes_and_exports(tiny_weights_path, tmp_path):
     m = synth.Model(out)
     ft = m.meta["training"]["finetune_control"]
     assert ft["iterations"] == 4 and ft["own_batch"] == 2 and ft["music_share"] == 1.0       # the run's settings, not the export command's
+    assert ft["music_map"] == "rank"
     assert synth.generate("salsa", 1.0, model=m)[0].frames == 30
+
+
+def test_music_requests_map_as_asked(tiny_weights_path):
+    """--music-map linear keeps the shipped recipe (fit_to_style); rank maps as synthesis maps music."""
+    from training import finetune_control as FT
+    from dance_synth_addon.core import melody, synth
+    rt = synth.Model(tiny_weights_path)
+    song = np.abs(np.sin(np.arange(FT.WINDOW + 50) / 7.0)) ** 3
+    for mapping, fit in (("linear", melody.fit_to_style), ("rank", melody.match_to_style)):
+        rng = np.random.default_rng(0)
+        got = FT.music_requests(rt, "waltz", [song], 1, 1.0, rng, mapping)[0]
+        rng = np.random.default_rng(0)
+        rng.integers(1), rng.random()                       # the same draws: which song, whether music
+        s = int(rng.integers(len(song) - FT.WINDOW))
+        assert np.allclose(got, fit(song[s:s + FT.WINDOW], rt.melody_stats["waltz"]))

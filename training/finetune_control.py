@@ -60,16 +60,17 @@ def training_songs(seqs, fps):
             for _, _, y in data_mod.tang_songs(seqs, valid=False, from_dance_start=False)]
 
 
-def music_requests(rt, style, songs, B, share, rng):
-    """Per take, with probability `share`, a window of a random song mapped linearly onto the style
+def music_requests(rt, style, songs, B, share, rng, mapping="linear"):
+    """Per take, with probability `share`, a window of a random song mapped onto the style, "linear"
     (synth.requested_line's "curve" mapping: the shipped weights' recipe, from before synthesis
-    mapped music by distribution); otherwise None."""
+    mapped music by rank) or "rank" (as synthesis maps music now); otherwise None."""
     out = []
     for _ in range(B):
         line = songs[int(rng.integers(len(songs)))] if songs and rng.random() < share else None
         if line is not None and len(line) > WINDOW:
             s = int(rng.integers(len(line) - WINDOW))
-            line = synth.requested_line(rt, style, line[s:s + WINDOW], WINDOW, source="curve")
+            line = synth.requested_line(rt, style, line[s:s + WINDOW], WINDOW,
+                                        source="music" if mapping == "rank" else "curve")
         out.append(line if line is not None and len(line) == WINDOW else None)
     return out
 
@@ -180,6 +181,9 @@ def main(argv=None):
                     help="seconds of smoothing of requested and produced level in the melody loss")
     ap.add_argument("--music-share", type=float, default=0.0,
                     help="share of controlled own takes that request a training song's music line")
+    ap.add_argument("--music-map", choices=("linear", "rank"), default="linear",
+                    help="how those lines map onto the style: linear (the shipped weights' recipe) or by rank "
+                         "(as synthesis maps music)")
     ap.add_argument("--control-gain", type=float, default=RECIPE_GAIN,
                     help=f"control loop gain of the own takes (default {RECIPE_GAIN:g}, the shipped weights' recipe; "
                          f"synthesis runs {synth.CONTROL_GAIN:g})")
@@ -220,6 +224,7 @@ def main(argv=None):
         m2["training"]["finetune_control"] = {
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": run_args.get("level_sigma", LEVEL_SIGMA_S), "window": WINDOW,
             **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "random_share", "music_share")},
+            "music_map": run_args.get("music_map", "linear"),
             "history_tail": hist[-5:]}
         if "finetune_control" in meta.get("training", {}):      # started from fine-tuned weights
             m2["training"]["finetune_control"]["previous"] = meta["training"]["finetune_control"]
@@ -272,7 +277,7 @@ def main(argv=None):
         t0 = time.time()
         control = bool(rng.random() >= a.random_share)
         with torch.no_grad():
-            music = music_requests(rt, style, songs, len(ow), a.music_share, rng)
+            music = music_requests(rt, style, songs, len(ow), a.music_share, rng, a.music_map)
             X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)), control=control, music=music,
                                      gain=a.control_gain, integral=a.control_integral)
         t_own = time.time() - t0
