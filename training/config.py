@@ -61,7 +61,8 @@ PRESETS = {
     # a melody line and foot lock (model card, session 8)
     "cpu-fast": Config(preset="cpu-fast", lstm_hidden=192, code=256, seq_len=240, batch=32, epochs=150,
                        max_minutes=95.0),
-    # cpu-small with 96 channels: the LSTM of cpu-small, a narrower encoder (70 % of cpu's weight bytes)
+    # cpu-small with 96 channels: the LSTM of cpu-small, a narrower encoder (65 % of cpu's weight bytes
+    # per step; model card, session 8)
     "cpu-narrow": Config(preset="cpu-narrow", channels=96, lstm_hidden=256, code=256, seq_len=240, batch=32,
                          epochs=150, max_minutes=95.0),
     # for tests: seconds
