@@ -1,5 +1,6 @@
 """training/: loaders on small fixtures the tests write, bad-input errors, a smoke training run
 whose loss falls, export -> load round trip, and DDP (torchrun, gloo) with a tiny config."""
+import dataclasses
 import gzip
 import json
 import os
@@ -181,3 +182,89 @@ def test_ddp_torchrun_two_processes(tmp_path, data_dir):
     assert r.returncode == 0, r.stderr[-3000:]
     ck = torch.load(os.path.join(run, "last.pt"), weights_only=False)
     assert ck["epoch"] == 2 and len(ck["history"]) == 2
+
+
+def _dead_units_teacher(tmp_path):
+    """A random tiny model in which known units do nothing (dead) or are constant; -> tensors, meta,
+    and the live index sets (p1, r, a, c) pruning must keep."""
+    from conftest import tiny_weights
+    from dance_synth_addon.core import weights as W
+    t, meta = W.load(tiny_weights(str(tmp_path / "t.npz")))
+    t = {k: v.copy() for k, v in t.items() if k not in ("seeds", "seed_styles")}
+    nb = len(meta["config"]["dilations"])
+    dead_p1, dead_r, dead_a, const_c = [12, 13, 14, 15], [0, 5, 9, 14], [3, 7, 11, 15], [2, 10, 11, 17, 20, 25, 30, 31]
+    t["in2.weight"][:, dead_p1] = 0                     # nothing reads these first-layer channels
+    for b in range(nb):
+        p = f"blocks.{b}."
+        t[p + "dil.weight"][:, dead_r] = 0              # no block reads these stream channels
+        t[p + "res.weight"][:, dead_a] = 0              # these gates feed nothing
+        t[p + "skip.weight"][:, dead_a] = 0
+        t[p + "skip.weight"][const_c] = 0               # these code units are constant (0.1 per block)
+        t[p + "skip.bias"][const_c] = 0.1
+    live = lambda dead, n: [i for i in range(n) if i not in dead]  # noqa: E731
+    return t, meta, (live(dead_p1, 16), live(dead_r, 16), [live(dead_a, 16)] * nb, live(const_c, 32))
+
+
+def test_prune_drops_dead_and_constant_units_exactly(tmp_path):
+    from training import prune
+    from training.model import TCLSTM, from_weights
+    t, meta, expect = _dead_units_teacher(tmp_path)
+    teacher = from_weights(t, meta)
+    rng = np.random.default_rng(0)
+    x = torch.from_numpy(rng.normal(0, 1, (2, 60, teacher.feat_dim)).astype(np.float32))
+    c = torch.from_numpy(rng.normal(0, 1, (2, 60, teacher.cond_dim)).astype(np.float32))
+    act = prune.activations(teacher, [(x, c)])
+    nb = len(teacher.blocks)
+    # full width keeps every tensor as it is
+    full = prune.prune_tensors(t, act, prune.choose(t, act, nb, 16, 32))
+    assert all(np.array_equal(full[k], t[k]) for k in t)
+    keep = prune.choose(t, act, nb, 12, 24)
+    p1, r, a, cc = keep
+    assert list(p1) == expect[0] and list(r) == expect[1] and list(cc) == expect[3]
+    assert all(list(ab) == eb for ab, eb in zip(a, expect[2]))
+    student = TCLSTM(dataclasses.replace(teacher.cfg, channels=12, code=24), teacher.feat_dim, teacher.cond_dim - 13)
+    student.load_state_dict({k: torch.from_numpy(v) for k, v in prune.prune_tensors(t, act, keep).items()})
+    with torch.no_grad():
+        for got, want in zip(student.eval()(x, c)[:3], teacher(x, c)[:3]):
+            np.testing.assert_allclose(got.numpy(), want.numpy(), atol=2e-5)
+    # one live unit fewer changes the outputs: the check above can fail
+    keep_less = prune.choose(t, act, nb, 12, 23)
+    s2 = TCLSTM(dataclasses.replace(teacher.cfg, channels=12, code=23), teacher.feat_dim, teacher.cond_dim - 13)
+    s2.load_state_dict({k: torch.from_numpy(v) for k, v in prune.prune_tensors(t, act, keep_less).items()})
+    with torch.no_grad():
+        assert np.abs(s2.eval()(x, c)[0].numpy() - teacher(x, c)[0].numpy()).max() > 1e-3
+
+
+def test_distill_kl_is_the_gaussian_kl():
+    from training.model import distill_kl
+    g = torch.Generator().manual_seed(0)
+    mu, t_mu = torch.randn(2, 5, 7, generator=g), torch.randn(2, 5, 7, generator=g)
+    ls, t_ls = torch.randn(2, 5, 7, generator=g) * 0.5, torch.randn(2, 5, 7, generator=g) * 0.5
+    mask = torch.tensor([[1.0, 1, 0, 1, 1], [0, 1, 1, 1, 0]])
+    ref = torch.distributions.kl_divergence(torch.distributions.Normal(t_mu, t_ls.exp()),
+                                            torch.distributions.Normal(mu, ls.exp())).mean(-1)
+    want = float((ref * mask).sum() / mask.sum())
+    assert abs(float(distill_kl(mu, ls, t_mu, t_ls, mask)) - want) < 1e-5
+    assert abs(float(distill_kl(t_mu, t_ls, t_mu, t_ls, mask))) < 1e-6
+
+
+def test_prune_then_distil_trains_and_exports(tmp_path, data_dir):
+    from training import export, prune, train
+    run = str(tmp_path / "run")
+    train.main(["--preset", "tiny", "--run-dir", run, "--data-dir", data_dir, "--epochs", "3"])
+    src = str(tmp_path / "src.npz")
+    export.export(os.path.join(run, "last.pt"), src, data_dir, log=lambda *_: None)
+    small = str(tmp_path / "small")
+    val_src, val_pruned = prune.main([src, "--run-dir", small, "--channels", "8", "--code", "16", "--epochs", "2",
+                                      "--batches", "2", "--data-dir", data_dir])
+    assert np.isfinite(val_src) and np.isfinite(val_pruned)
+    with pytest.raises(SystemExit, match="exists"):        # never overwrites a run
+        prune.main([src, "--run-dir", small, "--data-dir", data_dir, "--channels", "8", "--code", "16"])
+    hist = train.main(["--run-dir", small, "--data-dir", data_dir])
+    assert len(hist) == 2 and all(np.isfinite(h["train_kl"]) and h["train_kl"] >= 0 for h in hist)
+    out = str(tmp_path / "small.npz")
+    export.export(os.path.join(small, "last.pt"), out, data_dir, log=lambda *_: None)
+    model = synth.Model(out)
+    assert model.cfg["channels"] == 8 and model.cfg["code"] == 16 and model.cfg["teacher"]
+    m = synth.generate("waltz", 1.0, seed=0, model=model)[0]
+    assert np.all(np.isfinite(m.local_rot))

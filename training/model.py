@@ -104,6 +104,15 @@ def losses(mu, log_sigma, logits, target, mask, cfg):
     return total, {"nll": float(nll.detach()), "smooth": float(smooth.detach()), "bce": float(bce.detach())}
 
 
+def distill_kl(mu, log_sigma, t_mu, t_log_sigma, mask):
+    """KL(teacher || model) of the two diagonal Gaussians, per dimension, averaged over masked frames:
+    the expected NLL of the teacher's samples less its entropy (so data NLL and this add alike)."""
+    kl = (log_sigma - t_log_sigma + 0.5 * (torch.exp(2 * (t_log_sigma - log_sigma))
+                                           + ((t_mu - mu) / log_sigma.exp()) ** 2) - 0.5)
+    w = mask / mask.sum().clamp_min(1.0)
+    return (kl.mean(-1) * w).sum()
+
+
 def from_weights(tensors, meta):
     """A TCLSTM (eval mode) holding the tensors of a weights file (core/weights.py format)."""
     from training.config import Config

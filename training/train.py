@@ -18,10 +18,12 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
 from training import config as config_mod  # noqa: E402
 from training import data as data_mod  # noqa: E402
-from training.model import TCLSTM, losses  # noqa: E402
+from training.model import TCLSTM, distill_kl, from_weights, losses  # noqa: E402
+from dance_synth_addon.core import weights as wmod  # noqa: E402
 from dance_synth_addon.core import melody  # noqa: E402
 
 
@@ -200,6 +202,15 @@ def main(argv=None):
     model = TCLSTM(cfg, D, len(cfg.styles))
     opt = torch.optim.RMSprop(model.parameters(), lr=cfg.lr)
     history, start_epoch = restore(resume, model, opt)
+    teacher = None
+    if cfg.teacher and cfg.distill_weight > 0:
+        t_tensors, t_meta = wmod.load(os.path.join(ROOT, cfg.teacher))
+        if not (np.allclose(t_meta["norm_mean"], stats["mean"]) and np.allclose(t_meta["norm_std"], stats["std"])):
+            raise SystemExit(f"teacher {cfg.teacher} was trained on other normalisation statistics")
+        teacher = from_weights(t_tensors, t_meta)
+        for p in teacher.parameters():
+            p.requires_grad_(False)
+        log(f"distilling from {cfg.teacher} (weight {cfg.distill_weight})")
     # the last block's residual 1x1 conv feeds nothing (only skips are summed): tell DDP
     net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if ddp else model
     n_params = sum(p.numel() for p in model.parameters())
@@ -222,7 +233,8 @@ def main(argv=None):
         torch.save(state, ckpt_path + ".tmp")
         os.replace(ckpt_path + ".tmp", ckpt_path)
         with open(os.path.join(args.run_dir, "loss.csv"), "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(history[0].keys()))
+            fields = list(dict.fromkeys(k for h in history for k in h))  # a resumed run may add train_kl
+            w = csv.DictWriter(f, fieldnames=fields)
             w.writeheader()
             w.writerows(history)
         plot(history, os.path.join(args.run_dir, "loss.png"))
@@ -245,12 +257,21 @@ def main(argv=None):
         if tqdm is not None and rank == 0:
             it = tqdm(it, desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False, file=sys.stderr)
         sums = {"nll": 0.0, "smooth": 0.0, "bce": 0.0}
+        if teacher is not None:
+            sums["kl"] = 0.0
         for k in it:
             bw = wins[k * cfg.batch:(k + 1) * cfg.batch]
             x, c, y, m = batch_from(train, bw, cfg, rng)
+            x_clean = x
             x = torch.nn.functional.dropout(x, cfg.input_dropout, training=True)
             mu, ls, lg, _ = net(x, c)
             loss, parts = losses(mu, ls, lg, y, m, cfg)
+            if teacher is not None:  # the teacher reads the frames without dropout, as at run time
+                with torch.no_grad():
+                    t_mu, t_ls, _, _ = teacher(x_clean, c)
+                kl = distill_kl(mu, ls, t_mu, t_ls, m)
+                loss = loss + cfg.distill_weight * kl
+                parts["kl"] = float(kl.detach())
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
@@ -261,8 +282,12 @@ def main(argv=None):
         wall = elapsed_before + time.time() - t_start
         history.append({"epoch": epoch + 1, "lr": lr, "train_nll": sums["nll"], "train_smooth": sums["smooth"],
                         "train_bce": sums["bce"], "val_nll": val, "wall_min": wall / 60.0})
+        kl_msg = ""
+        if "kl" in sums:
+            history[-1]["train_kl"] = sums["kl"]
+            kl_msg = f"  kl {sums['kl']:.4f}"
         log(f"epoch {epoch + 1:4d}/{cfg.epochs}  lr {lr:.1e}  train nll {sums['nll']:+.4f}  smooth {sums['smooth']:.4f}  "
-            f"bce {sums['bce']:.4f}  val nll {val:+.4f}  {wall / 60:.1f} min")
+            f"bce {sums['bce']:.4f}{kl_msg}  val nll {val:+.4f}  {wall / 60:.1f} min")
         save(epoch + 1)
         if cfg.max_minutes and wall / 60.0 > cfg.max_minutes and epoch + 1 < cfg.epochs:
             log(f"stopping after {wall / 60:.1f} min (max_minutes {cfg.max_minutes}); resume to continue")

@@ -1,0 +1,202 @@
+"""Structured pruning: a trained weights file -> a narrower TC-LSTM as a train.py checkpoint (epoch 0).
+
+    python training/prune.py dance_synth_addon/weights/tclstm.npz --run-dir runs/pruned   # cpu-narrow's shape
+    python training/train.py --run-dir runs/pruned        # fine-tunes it (resumes the checkpoint)
+
+The runtime's step is bound by the weight bytes it reads (benchmarks/inference.py), so a smaller
+shape is faster; starting it from the trained model's most used units keeps more of what that
+model learnt than training the shape from scratch. Units are ranked on the training windows by
+RMS activation x the norm of the weights that read them:
+- code units m_j (skip sum -> LSTM input), ranked through the LSTM's input weights;
+- residual-stream channels (one set for every block, as the stream is a sum), through the dilated
+  convs of all blocks; the first input layer's channels through the second;
+- gated units of each block (its own set), through its residual and skip weights.
+A dropped unit's mean activation moves into the bias of what read it (mean replacement).
+The checkpoint keeps the source's normalisation and melody statistics, so the same data reads the same.
+"""
+import argparse
+import dataclasses
+import os
+import sys
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+from training import config as config_mod  # noqa: E402
+from training import data as data_mod  # noqa: E402
+from training import train as train_mod  # noqa: E402
+from training.model import TCLSTM, from_weights  # noqa: E402
+from dance_synth_addon.core import weights as wmod  # noqa: E402
+
+
+def stats_of(meta):
+    """The training statistics (train.prepare's dict) a weights file was made with."""
+    return {"mean": meta["norm_mean"], "std": meta["norm_std"], "control_scale": meta["control_scale"],
+            "melody": meta["melody_stats"]}
+
+
+def activations(model, batches):
+    """Mean and mean square, over all frames, of each layer's units -> dict of (mean, meansq) arrays:
+    'p1' (first input layer), 'h' (list: residual stream into each block), 'g' (list: gates), 'm'."""
+    acc = {}
+
+    def add(key, a):                       # a (B, C, T)
+        a = a.detach().double()
+        s, s2, n = a.sum((0, 2)), (a ** 2).sum((0, 2)), a.shape[0] * a.shape[2]
+        if key in acc:
+            acc[key][0].add_(s)
+            acc[key][1].add_(s2)
+            acc[key][2] += n
+        else:
+            acc[key] = [s, s2, n]
+
+    with torch.no_grad():
+        for x, c in batches:
+            p1 = F.relu(model.in1(x.transpose(1, 2)))
+            add("p1", p1)
+            h = F.relu(model.in2(p1))
+            ct = c.transpose(1, 2)
+            skips = 0
+            for b, blk in enumerate(model.blocks):
+                add(f"h{b}", h)
+                z = blk.dil(h) + blk.cond(ct)
+                a, bb = z.chunk(2, dim=1)
+                g = torch.tanh(a) * torch.sigmoid(bb)
+                add(f"g{b}", g)
+                h = h + blk.res(g)
+                skips = skips + blk.skip(g)
+            add("m", F.relu(skips))
+    return {k: ((s / n).numpy(), (s2 / n).numpy()) for k, (s, s2, n) in acc.items()}
+
+
+def _top(score, n):
+    return np.sort(np.argsort(-score, kind="stable")[:n])
+
+
+def _norm(w, axis):
+    return np.sqrt((w.astype(np.float64) ** 2).sum(axis=axis))
+
+
+def choose(t, act, nb, ch_new, code_new):
+    """Indices kept: p1 (in1 outputs), r (residual stream), a[b] (gates of block b), c (code)."""
+    rms = {k: np.sqrt(np.maximum(v[1] - v[0] ** 2, 0)) for k, v in act.items()}  # means are kept (below)
+    p1 = _top(rms["p1"] * _norm(t["in2.weight"], (0, 2)), ch_new)
+    r_score = sum(rms[f"h{b}"] * _norm(t[f"blocks.{b}.dil.weight"], (0, 2)) for b in range(nb))
+    r = _top(r_score, ch_new)
+    c = _top(rms["m"] * _norm(t["lstm.weight_ih_l0"], 0), code_new)
+    a = []
+    for b in range(nb):
+        reads = np.sqrt(_norm(t[f"blocks.{b}.res.weight"][r], (0, 2)) ** 2 +
+                        _norm(t[f"blocks.{b}.skip.weight"][c], (0, 2)) ** 2)
+        a.append(_top(rms[f"g{b}"] * reads, ch_new))
+    return p1, r, a, c
+
+
+def prune_tensors(t, act, keep):
+    """The student's state dict (numpy) from the teacher's tensors t and the kept indices."""
+    p1, r, a, c = keep
+    mean = {k: v[0] for k, v in act.items()}
+    ch = t["in1.weight"].shape[0]
+    nb = sum(1 for k in t if k.endswith(".dil.weight"))
+    out = {k: v for k, v in t.items() if k.startswith(("lstm.", "head."))}
+    drop = lambda keep_idx, n: np.setdiff1d(np.arange(n), keep_idx)  # noqa: E731
+    out["in1.weight"], out["in1.bias"] = t["in1.weight"][p1], t["in1.bias"][p1]
+    w2 = t["in2.weight"]
+    dp = drop(p1, ch)
+    out["in2.bias"] = (t["in2.bias"] + w2[:, dp].sum(2) @ mean["p1"][dp])[r]
+    out["in2.weight"] = w2[r][:, p1]
+    dr = drop(r, ch)
+    for b in range(nb):
+        p = f"blocks.{b}."
+        rows = np.concatenate([a[b], ch + a[b]])
+        wd = t[p + "dil.weight"]
+        # a dropped stream channel keeps its mean (both taps read it, except in the first d frames)
+        out[p + "dil.bias"] = (t[p + "dil.bias"] + wd[:, dr].sum(2) @ mean[f"h{b}"][dr])[rows]
+        out[p + "dil.weight"] = wd[rows][:, r]
+        out[p + "cond.weight"], out[p + "cond.bias"] = t[p + "cond.weight"][rows], t[p + "cond.bias"][rows]
+        da = drop(a[b], ch)
+        g_mean = mean[f"g{b}"][da]
+        wr, ws = t[p + "res.weight"][:, :, 0], t[p + "skip.weight"][:, :, 0]
+        out[p + "res.weight"] = t[p + "res.weight"][r][:, a[b]]
+        out[p + "res.bias"] = (t[p + "res.bias"] + wr[:, da] @ g_mean)[r]
+        out[p + "skip.weight"] = t[p + "skip.weight"][c][:, a[b]]
+        out[p + "skip.bias"] = (t[p + "skip.bias"] + ws[:, da] @ g_mean)[c]
+    # a dropped code unit: relu of the skip sum, its mean moves into the LSTM's input bias
+    dc = drop(c, t["lstm.weight_ih_l0"].shape[1])
+    out["lstm.bias_ih_l0"] = t["lstm.bias_ih_l0"] + t["lstm.weight_ih_l0"][:, dc] @ mean["m"][dc]
+    out["lstm.weight_ih_l0"] = t["lstm.weight_ih_l0"][:, c]
+    return {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in out.items()}
+
+
+def windows(seqs, cfg, rng, n_batches):
+    """Training batches as train.py draws them (control on with p, noise on), without dropout."""
+    train = [d for d in seqs if not d["valid"]]
+    wins = train_mod.make_windows(train, cfg.seq_len, rng)
+    wins = [wins[i] for i in rng.permutation(len(wins))][:n_batches * cfg.batch]
+    for k in range(0, len(wins), cfg.batch):
+        x, c, _, _ = train_mod.batch_from(train, wins[k:k + cfg.batch], cfg, rng)
+        yield x, c
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("weights", help="the trained weights file to prune")
+    narrow = config_mod.get("cpu-narrow")
+    ap.add_argument("--channels", type=int, default=narrow.channels, help="residual and gate width to keep")
+    ap.add_argument("--code", type=int, default=narrow.code, help="code units (LSTM input) to keep")
+    ap.add_argument("--run-dir", required=True)
+    ap.add_argument("--epochs", type=int, default=40, help="epochs of the fine-tune train.py will run")
+    ap.add_argument("--lr", type=float, default=1e-4, help="its learning rate (/10 at lr_drop_at)")
+    ap.add_argument("--distill-weight", type=float, default=1.0,
+                    help="weight of KL(source || student) in the fine-tune's loss (0: data only)")
+    ap.add_argument("--batches", type=int, default=12, help="training batches the ranking is measured on")
+    ap.add_argument("--data-dir", default=data_mod.DATA_DIR)
+    ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
+    a = ap.parse_args(argv)
+
+    tensors, meta = wmod.load(a.weights)
+    teacher = from_weights(tensors, meta)
+    src_cfg = teacher.cfg
+    if not (0 < a.channels <= src_cfg.channels and 0 < a.code <= src_cfg.code):
+        raise SystemExit(f"{a.weights} has {src_cfg.channels} channels and code {src_cfg.code}: cannot keep "
+                         f"{a.channels} and {a.code}")
+    cfg = dataclasses.replace(src_cfg, preset=src_cfg.preset + "-pruned", channels=a.channels, code=a.code,
+                              epochs=a.epochs, lr=a.lr, distill_weight=a.distill_weight,
+                              teacher=os.path.relpath(os.path.abspath(a.weights), ROOT) if a.distill_weight > 0 else "",
+                              notes={**src_cfg.notes, "pruned_from": os.path.basename(a.weights)})
+    skel, seqs, summary = data_mod.load_dataset(cfg.fps, a.data_dir, log=lambda *_: None)
+    if a.limit_seqs:
+        seqs = [d for d in seqs if not d["valid"]][:a.limit_seqs] + [d for d in seqs if d["valid"]][:2]
+    stats = stats_of(meta)
+    train_mod.prepare(seqs, cfg, stats)
+    rng = np.random.default_rng(cfg.seed)
+    t = {k: v for k, v in tensors.items() if k not in ("seeds", "seed_styles")}
+    act = activations(teacher, windows(seqs, src_cfg, rng, a.batches))
+    keep = choose(t, act, len(cfg.dilations), cfg.channels, cfg.code)
+    student = TCLSTM(cfg, teacher.feat_dim, len(cfg.styles))
+    student.load_state_dict({k: torch.from_numpy(v) for k, v in prune_tensors(t, act, keep).items()})
+    val_src = train_mod.evaluate(teacher, seqs, cfg, np.random.default_rng(0))
+    val_new = train_mod.evaluate(student, seqs, cfg, np.random.default_rng(0))
+    n_src = sum(p.numel() for p in teacher.parameters())
+    n_new = sum(p.numel() for p in student.parameters())
+    print(f"{a.weights}: {n_src / 1e6:.2f} M parameters, validation NLL {val_src:+.4f}; pruned to "
+          f"{cfg.channels} channels, code {cfg.code}: {n_new / 1e6:.2f} M, validation NLL {val_new:+.4f}")
+    os.makedirs(a.run_dir, exist_ok=True)
+    opt = torch.optim.RMSprop(student.parameters(), lr=cfg.lr)
+    state = {"config": cfg.to_dict(), "model": student.state_dict(), "optimizer": opt.state_dict(),
+             "epoch": 0, "history": [], "stats": stats, "skeleton": meta["skeleton"],
+             "feature_dim": teacher.feat_dim, "data_summary": meta["data_summary"], "wall_seconds": 0.0,
+             "pruned": {"source": a.weights, "source_val_nll": val_src, "val_nll": val_new}}
+    path = os.path.join(a.run_dir, "last.pt")
+    if os.path.exists(path):
+        raise SystemExit(f"{path} exists: pruning would overwrite a run")
+    torch.save(state, path)
+    print(f"wrote {path}: fine-tune it with training/train.py --run-dir {a.run_dir}")
+    return val_src, val_new
+
+
+if __name__ == "__main__":
+    main()
