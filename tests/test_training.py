@@ -268,3 +268,39 @@ def test_prune_then_distil_trains_and_exports(tmp_path, data_dir):
     assert model.cfg["channels"] == 8 and model.cfg["code"] == 16 and model.cfg["teacher"]
     m = synth.generate("waltz", 1.0, seed=0, model=model)[0]
     assert np.all(np.isfinite(m.local_rot))
+
+
+def test_prune_refit_reproduces_at_full_width_and_beats_the_selection(tmp_path):
+    from training import prune
+    from training.model import TCLSTM, from_weights
+    from conftest import tiny_weights
+    from dance_synth_addon.core import weights as W
+    t, meta = W.load(tiny_weights(str(tmp_path / "t.npz"), seed=3))
+    t = {k: v for k, v in t.items() if k not in ("seeds", "seed_styles")}
+    teacher = from_weights(t, meta)
+    rng = np.random.default_rng(1)
+    mix = rng.normal(0, 1, (6, teacher.feat_dim))    # frames on a few directions, as motion is: redundant units
+    batches = [(torch.from_numpy((rng.normal(0, 1, (4, 80, 6)) @ mix).astype(np.float32)),
+                torch.from_numpy(rng.normal(0, 1, (4, 80, teacher.cond_dim)).astype(np.float32))) for _ in range(3)]
+    act = prune.activations(teacher, batches)
+    nb = len(teacher.blocks)
+    n_styles = teacher.cond_dim - 13
+
+    def outputs(tensors, ch, code):
+        m = TCLSTM(dataclasses.replace(teacher.cfg, channels=ch, code=code), teacher.feat_dim, n_styles)
+        m.load_state_dict({k: torch.from_numpy(v) for k, v in tensors.items()})
+        with torch.no_grad():
+            return np.concatenate([m.eval()(x, c)[0].numpy() for x, c in batches])
+
+    with torch.no_grad():
+        want = np.concatenate([teacher(x, c)[0].numpy() for x, c in batches])
+    keep = prune.choose(t, act, nb, 16, 32)          # nothing dropped: the fit must find the same maps
+    full = prune.refit(teacher, prune.prune_tensors(t, act, keep), keep, batches, ridge=1e-9)
+    np.testing.assert_allclose(outputs(full, 16, 32), want, atol=1e-3)
+    keep = prune.choose(t, act, nb, 10, 20)
+    sel = prune.prune_tensors(t, act, keep)
+    fit = prune.refit(teacher, sel, keep, batches)
+    err_sel = np.sqrt(np.mean((outputs(sel, 10, 20) - want) ** 2))
+    err_fit = np.sqrt(np.mean((outputs(fit, 10, 20) - want) ** 2))
+    print(f"tiny model to 10 channels, code 20: RMS error of mu {err_sel:.4f} selected, {err_fit:.4f} refitted")
+    assert err_fit < 0.9 * err_sel     # bundled weights to cpu-narrow: validation NLL +1.28 -> -0.01

@@ -11,7 +11,11 @@ RMS activation x the norm of the weights that read them:
 - residual-stream channels (one set for every block, as the stream is a sum), through the dilated
   convs of all blocks; the first input layer's channels through the second;
 - gated units of each block (its own set), through its residual and skip weights.
-A dropped unit's mean activation moves into the bias of what read it (mean replacement).
+A dropped unit's mean activation moves into the bias of what read it (mean replacement). Then
+(refit, the default) every linear map is refitted by least squares, in forward order, from what the
+pruned model computes to what the source computes there. On the bundled weights, to cpu-narrow's
+shape: validation NLL -0.184 -> +1.28 with the selection alone, -0.01 refitted (training from
+scratch reaches +1.29 after its first epoch).
 The checkpoint keeps the source's normalisation and melody statistics, so the same data reads the same.
 """
 import argparse
@@ -131,6 +135,126 @@ def prune_tensors(t, act, keep):
     return {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in out.items()}
 
 
+def _taps(h, k, d):
+    """h (B, C, T) -> (B*T, k*C): the inputs a causal conv (kernel k, dilation d) reads at each
+    frame, tap i (reading t - (k-1-i) d) in columns i*C..(i+1)*C, zero before t = 0."""
+    B, C, T = h.shape
+    pad = F.pad(h, ((k - 1) * d, 0))
+    return torch.cat([pad[:, :, i * d:i * d + T] for i in range(k)], 1).transpose(1, 2).reshape(B * T, k * C)
+
+
+def _flat(a):
+    """(B, C, T) -> (B*T, C)"""
+    return a.transpose(1, 2).reshape(-1, a.shape[1])
+
+
+class _LeastSquares:
+    """Accumulates X'X and X'Y over batches (X with a constant column) -> the affine map X -> Y."""
+
+    def __init__(self):
+        self.A = self.B = None
+
+    def add(self, x, y):
+        x = torch.cat([x.double(), torch.ones(len(x), 1, dtype=torch.float64)], 1)
+        y = y.double()
+        if self.A is None:
+            self.A, self.B = x.T @ x, x.T @ y
+        else:
+            self.A += x.T @ x
+            self.B += x.T @ y
+
+    def solve(self, ridge):
+        """-> (weight (in, out), bias (out,)), ridge relative to the mean input power."""
+        A = self.A.numpy()
+        lam = ridge * np.trace(A) / len(A)
+        W = np.linalg.solve(A + lam * np.eye(len(A)), self.B.numpy())
+        return W[:-1], W[-1]
+
+
+def _conv_weight(w, k):
+    """(k*C, out) from _LeastSquares over _taps -> torch Conv1d weight (out, C, k)."""
+    C = w.shape[0] // k
+    return np.ascontiguousarray(w.reshape(k, C, -1).transpose(2, 1, 0))
+
+
+def refit(teacher, student_t, keep, batches, ridge=1e-4):
+    """Refit the student's linear maps, in forward order, by least squares on the batches: each map
+    reads what the student itself computes up to there and is fitted to what the teacher computes
+    there (the residual stream is fitted to the teacher's stream, so drift does not add up; the
+    LSTM input to the teacher's LSTM input pre-activation). Returns the refitted tensors."""
+    idx = lambda i: torch.as_tensor(np.asarray(i))  # noqa: E731
+    p1, r, a, c = idx(keep[0]), idx(keep[1]), [idx(x) for x in keep[2]], idx(keep[3])
+    out = dict(student_t)
+    tt = {k: torch.from_numpy(v) for k, v in student_t.items()}
+    ki = teacher.in1.kernel_size[0]
+    kr = teacher.blocks[0].dil.kernel_size[0]
+    ch = teacher.blocks[0].res.out_channels
+    rows = [torch.cat([ab, ch + ab]) for ab in a]
+    with torch.no_grad():
+        # per batch: teacher stream h, student stream hs, the control c; advanced one layer per stage
+        st = []
+        for x, cc in batches:
+            p = F.relu(teacher.in1(x.transpose(1, 2)))
+            st.append({"p1s": p[:, p1], "pre2": teacher.in2(p)[:, r], "c": cc.transpose(1, 2)})
+        fit = _LeastSquares()
+        for s in st:
+            fit.add(_taps(s["p1s"], ki, 1), _flat(s.pop("pre2")))
+        w, b = fit.solve(ridge)
+        out["in2.weight"], out["in2.bias"] = _conv_weight(w, ki), b
+        w2, b2 = torch.from_numpy(out["in2.weight"]).float(), torch.from_numpy(b).float()
+        for (x, _), s in zip(batches, st):
+            s["h"] = F.relu(teacher.in2(F.relu(teacher.in1(x.transpose(1, 2)))))
+            s["hs"] = F.relu(F.conv1d(F.pad(s.pop("p1s"), (ki - 1, 0)), w2, b2))
+            s["skip"], s["gs"] = 0, []
+        for bi, blk in enumerate(teacher.blocks):
+            p = f"blocks.{bi}."
+            d = blk.dil.dilation[0]
+            fit = _LeastSquares()
+            for s in st:
+                fit.add(_taps(s["hs"], kr, d), _flat(blk.dil(s["h"])[:, rows[bi]]))
+            w, b = fit.solve(ridge)
+            out[p + "dil.weight"], out[p + "dil.bias"] = _conv_weight(w, kr), b
+            wd, bd = torch.from_numpy(out[p + "dil.weight"]).float(), torch.from_numpy(b).float()
+            fit = _LeastSquares()
+            for s in st:
+                z = blk.dil(s["h"]) + blk.cond(s["c"])
+                za, zb = z.chunk(2, dim=1)
+                g = torch.tanh(za) * torch.sigmoid(zb)
+                zs = F.conv1d(F.pad(s["hs"], ((kr - 1) * d, 0)), wd, bd, dilation=d) + \
+                    F.conv1d(s["c"], tt[p + "cond.weight"], tt[p + "cond.bias"])
+                zsa, zsb = zs.chunk(2, dim=1)
+                gs = torch.tanh(zsa) * torch.sigmoid(zsb)
+                s["h"] = s["h"] + blk.res(g)
+                s["skip"] = s["skip"] + blk.skip(g)[:, c]
+                s["gs"].append(gs)
+                fit.add(_flat(gs), _flat(s["h"][:, r] - s["hs"]))
+            w, b = fit.solve(ridge)
+            out[p + "res.weight"], out[p + "res.bias"] = np.ascontiguousarray(w.T[:, :, None]), b
+            wr, br = torch.from_numpy(out[p + "res.weight"]).float(), torch.from_numpy(b).float()
+            for s in st:
+                s["hs"] = s["hs"] + F.conv1d(s["gs"][-1], wr, br)
+        # the skip sum of all blocks at once, to the teacher's (before its ReLU)
+        nb = len(teacher.blocks)
+        fit = _LeastSquares()
+        for s in st:
+            fit.add(_flat(torch.cat(s["gs"], 1)), _flat(s["skip"]))
+        w, b = fit.solve(ridge)
+        n = len(a[0])
+        for bi in range(nb):
+            out[f"blocks.{bi}.skip.weight"] = np.ascontiguousarray(w[bi * n:(bi + 1) * n].T[:, :, None])
+            out[f"blocks.{bi}.skip.bias"] = b / nb
+        # the LSTM's input map, to the teacher's input pre-activation
+        wih, bih = teacher.lstm.weight_ih_l0, teacher.lstm.bias_ih_l0
+        fit = _LeastSquares()
+        for (x, cc), s in zip(batches, st):
+            ms = F.relu(F.conv1d(torch.cat(s["gs"], 1), torch.from_numpy(w.T[:, :, None].copy()).float(),
+                                 torch.from_numpy(b).float()))
+            fit.add(_flat(ms), teacher.encode(x, cc).reshape(-1, wih.shape[1]) @ wih.T + bih)
+        w, b = fit.solve(ridge)
+        out["lstm.weight_ih_l0"], out["lstm.bias_ih_l0"] = np.ascontiguousarray(w.T), b
+    return {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in out.items()}
+
+
 def windows(seqs, cfg, rng, n_batches):
     """Training batches as train.py draws them (control on with p, noise on), without dropout."""
     train = [d for d in seqs if not d["valid"]]
@@ -152,7 +276,9 @@ def main(argv=None):
     ap.add_argument("--lr", type=float, default=1e-4, help="its learning rate (/10 at lr_drop_at)")
     ap.add_argument("--distill-weight", type=float, default=1.0,
                     help="weight of KL(source || student) in the fine-tune's loss (0: data only)")
-    ap.add_argument("--batches", type=int, default=12, help="training batches the ranking is measured on")
+    ap.add_argument("--batches", type=int, default=12, help="training batches the ranking and refit are measured on")
+    ap.add_argument("--no-refit", dest="refit", action="store_false",
+                    help="keep the selected weights (means in the biases) instead of refitting each map")
     ap.add_argument("--data-dir", default=data_mod.DATA_DIR)
     ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
     a = ap.parse_args(argv)
@@ -174,22 +300,27 @@ def main(argv=None):
     train_mod.prepare(seqs, cfg, stats)
     rng = np.random.default_rng(cfg.seed)
     t = {k: v for k, v in tensors.items() if k not in ("seeds", "seed_styles")}
-    act = activations(teacher, windows(seqs, src_cfg, rng, a.batches))
+    batches = list(windows(seqs, src_cfg, rng, a.batches))
+    act = activations(teacher, batches)
     keep = choose(t, act, len(cfg.dilations), cfg.channels, cfg.code)
+    pruned = prune_tensors(t, act, keep)
+    if a.refit:
+        pruned = refit(teacher, pruned, keep, batches)
     student = TCLSTM(cfg, teacher.feat_dim, len(cfg.styles))
-    student.load_state_dict({k: torch.from_numpy(v) for k, v in prune_tensors(t, act, keep).items()})
+    student.load_state_dict({k: torch.from_numpy(v) for k, v in pruned.items()})
     val_src = train_mod.evaluate(teacher, seqs, cfg, np.random.default_rng(0))
     val_new = train_mod.evaluate(student, seqs, cfg, np.random.default_rng(0))
     n_src = sum(p.numel() for p in teacher.parameters())
     n_new = sum(p.numel() for p in student.parameters())
     print(f"{a.weights}: {n_src / 1e6:.2f} M parameters, validation NLL {val_src:+.4f}; pruned to "
-          f"{cfg.channels} channels, code {cfg.code}: {n_new / 1e6:.2f} M, validation NLL {val_new:+.4f}")
+          f"{cfg.channels} channels, code {cfg.code}{' and refitted' if a.refit else ''}: {n_new / 1e6:.2f} M, "
+          f"validation NLL {val_new:+.4f}")
     os.makedirs(a.run_dir, exist_ok=True)
     opt = torch.optim.RMSprop(student.parameters(), lr=cfg.lr)
     state = {"config": cfg.to_dict(), "model": student.state_dict(), "optimizer": opt.state_dict(),
              "epoch": 0, "history": [], "stats": stats, "skeleton": meta["skeleton"],
              "feature_dim": teacher.feat_dim, "data_summary": meta["data_summary"], "wall_seconds": 0.0,
-             "pruned": {"source": a.weights, "source_val_nll": val_src, "val_nll": val_new}}
+             "pruned": {"source": a.weights, "refit": a.refit, "source_val_nll": val_src, "val_nll": val_new}}
     path = os.path.join(a.run_dir, "last.pt")
     if os.path.exists(path):
         raise SystemExit(f"{path} exists: pruning would overwrite a run")
