@@ -60,3 +60,30 @@ def test_music_requests_map_as_asked(tiny_weights_path):
         rng.integers(1), rng.random()                       # the same draws: which song, whether music
         s = int(rng.integers(len(song) - FT.WINDOW))
         assert np.allclose(got, fit(song[s:s + FT.WINDOW], rt.melody_stats["waltz"]))
+
+
+def test_own_takes_distillation(tiny_weights_path, tmp_path):
+    """The teacher's KL is 0 where the model is the teacher and > 0 after it has moved; a run with
+    --teacher logs it and exports the teacher's name."""
+    from conftest import tiny_weights
+    from training import finetune_control as FT
+    from training.model import from_weights, load_teacher
+    from dance_synth_addon.core import synth, weights as wmod
+    t, meta = wmod.load(tiny_weights_path)
+    rt = synth.Model(tiny_weights_path)
+    seqs = [{"x": np.zeros((300, rt.D), np.float32), "melody": np.full(300, 3.0)}]
+    X, C, E, _ = FT.own_takes(rt, seqs, [(0, 0), (0, 10)], "waltz", 0, control=False)
+    model = from_weights(t, meta)
+    same = load_teacher(tiny_weights_path, meta["norm_mean"], meta["norm_std"])
+    other = load_teacher(tiny_weights(str(tmp_path / "other.npz"), seed=1), meta["norm_mean"], meta["norm_std"])
+    out = FT.own_outputs(model, X, C)
+    assert abs(float(FT.own_distill_loss(*out, same, X, C, rt.seed_frames))) < 1e-6
+    assert float(FT.own_distill_loss(*out, other, X, C, rt.seed_frames)) > 0.1
+    run = str(tmp_path / "ft")
+    FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--limit-seqs", "14", "--own-batch", "2",
+             "--eval-every", "5", "--max-iterations", "2", "--teacher", tiny_weights_path, "--lr", "1e-2"])
+    r = rows(run)
+    assert r[0]["own_kl"] < 1e-6 < r[1]["own_kl"]          # the first step starts at the teacher, then moves
+    out_path = str(tmp_path / "ft.npz")
+    FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--export", out_path])
+    assert synth.Model(out_path).meta["training"]["finetune_control"]["teacher"] == os.path.basename(tiny_weights_path)

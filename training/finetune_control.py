@@ -17,6 +17,9 @@ benchmarks/RESULTS_control.md). Each step here adds, to train.py's own loss on a
   3. the loss is the squared difference, in units of the style's melody spread, between the
      request and the melody level of those frames (joint speeds of the melody joints, both
      Gaussian-smoothed over LEVEL_SIGMA_S (--level-sigma) so that the step rhythm itself is not penalised).
+With --teacher (a larger model, e.g. the one a smaller model was pruned from), the step also adds
+KL(teacher || model) over the own takes' free frames: the teacher's next-frame distribution from
+where the model's own dance has gone, in random takes (--random-share) as in controlled ones.
 Requests are training-split dances' own lines and (--music-share) the music melody lines of their
 songs, mapped onto the style exactly as at synthesis; drawn shapes, the example song and the
 validation dances and their songs stay held out.
@@ -35,7 +38,7 @@ import torch.nn.functional as F
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from training import data as data_mod, train as train_mod  # noqa: E402
-from training.model import from_weights, losses  # noqa: E402
+from training.model import distill_kl, from_weights, load_teacher, losses  # noqa: E402
 from dance_synth_addon.core import features, melody, synth, weights as wmod  # noqa: E402
 
 LEVEL_SIGMA_S = 0.5     # smoothing of requested and produced level in the melody loss
@@ -131,11 +134,28 @@ def smooth(x, sigma):
     return F.conv1d(F.pad(x[:, None], (r, r), mode="replicate"), k)[:, 0]
 
 
-def melody_loss(model, rt, X, C, E, req, style, level_sigma_s=LEVEL_SIGMA_S):
-    """-> (loss, |torch sample - numpy sample| max, produced/requested level ratio)."""
+def own_outputs(model, X, C):
+    """mu, log_sigma of the model over its own takes (frames 1..L-1), with gradients."""
+    mu, ls, _, _ = model(torch.from_numpy(X[:, :-1]), torch.from_numpy(C[:, 1:]))
+    return mu, ls
+
+
+def own_distill_loss(mu, ls, teacher, X, C, seed_frames):
+    """KL(teacher || model) over the free frames of the model's own takes: the teacher says what it
+    would dance next from where the model's own dance has gone (on-policy distillation)."""
+    with torch.no_grad():
+        t_mu, t_ls = own_outputs(teacher, X, C)
+    mask = torch.zeros(mu.shape[:2])
+    mask[:, seed_frames - 1:] = 1.0                                                 # frames S..L-1
+    return distill_kl(mu, ls, t_mu, t_ls, mask)
+
+
+def melody_loss(model, rt, X, C, E, req, style, level_sigma_s=LEVEL_SIGMA_S, outputs=None):
+    """-> (loss, |torch sample - numpy sample| max, produced/requested level ratio). outputs: the
+    model's (mu, log_sigma) over the takes when already computed (own_outputs)."""
     S = rt.seed_frames
     Dc = rt.D - 2
-    mu, ls, _, _ = model(torch.from_numpy(X[:, :-1]), torch.from_numpy(C[:, 1:]))   # frames 1..L-1
+    mu, ls = outputs if outputs is not None else own_outputs(model, X, C)            # frames 1..L-1
     sample = (mu + ls.exp() * torch.from_numpy(E[:, 1:]))[:, S - 1:]                # frames S..L-1
     gap = float((sample.detach() - torch.from_numpy(X[:, S:, :Dc])).abs().max())
     sp = features.melody_speed_index(rt.skel)
@@ -190,6 +210,9 @@ def main(argv=None):
     ap.add_argument("--control-integral", type=float, default=RECIPE_INTEGRAL,
                     help=f"weight of the loop's leaky integral in the own takes (default {RECIPE_INTEGRAL:g}, the "
                          "shipped weights' recipe)")
+    ap.add_argument("--teacher", help="weights file to distil from on the own takes (same normalisation)")
+    ap.add_argument("--distill-weight", type=float, default=1.0,
+                    help="x KL(teacher || model) over the own takes' free frames (with --teacher)")
     ap.add_argument("--eval-every", type=int, default=60, help="iterations between quick r checks")
     ap.add_argument("--export", help="write the fine-tuned weights here and stop")
     ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
@@ -207,6 +230,9 @@ def main(argv=None):
     if ck is not None and ck["args"]["weights"] != a.weights:
         log(f"the run started from {ck['args']['weights']}: using it, not {a.weights}")
         a.weights = ck["args"]["weights"]        # a resume or export continues the run's own base
+    if ck is not None and ck["args"].get("teacher") != a.teacher:
+        log(f"the run distils from {ck['args'].get('teacher')}: continuing so, not from {a.teacher}")
+        a.teacher, a.distill_weight = ck["args"].get("teacher"), ck["args"].get("distill_weight", 1.0)
     base_tensors, meta = wmod.load(a.weights)
     model = from_weights(base_tensors, meta).train()
     cfg = model.cfg
@@ -224,6 +250,8 @@ def main(argv=None):
         m2["training"]["finetune_control"] = {
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": run_args.get("level_sigma", LEVEL_SIGMA_S), "window": WINDOW,
             **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "random_share", "music_share")},
+            "teacher": os.path.basename(run_args["teacher"]) if run_args.get("teacher") else None,
+            "distill_weight": run_args.get("distill_weight", 0.0) if run_args.get("teacher") else 0.0,
             "music_map": run_args.get("music_map", "linear"),
             "history_tail": hist[-5:]}
         if "finetune_control" in meta.get("training", {}):      # started from fine-tuned weights
@@ -239,6 +267,9 @@ def main(argv=None):
         seqs = [d for d in seqs if not d["valid"]][:a.limit_seqs] + [d for d in seqs if d["valid"]][:2]
     train_mod.prepare(seqs, cfg, stats)
     train = [d for d in seqs if not d["valid"]]
+    teacher = load_teacher(a.teacher, stats["mean"], stats["std"]) if a.teacher else None
+    if teacher is not None:
+        log(f"distilling from {a.teacher} on the own takes (weight {a.distill_weight})")
     # own-take windows per style: (sequence index, start), half-overlapping, training split only
     cands = {st: [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == st
                   for s in range(0, len(d["x"]) - WINDOW, WINDOW // 2)] for st in cfg.styles}
@@ -281,8 +312,12 @@ def main(argv=None):
             X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)), control=control, music=music,
                                      gain=a.control_gain, integral=a.control_integral)
         t_own = time.time() - t0
-        l_mel, gap, ratio = melody_loss(model, rt, X, C, E, req, style, a.level_sigma)
+        out = own_outputs(model, X, C)
+        l_mel, gap, ratio = melody_loss(model, rt, X, C, E, req, style, a.level_sigma, outputs=out)
         loss = l_data + a.melody_weight * l_mel
+        if teacher is not None:
+            l_kl = own_distill_loss(*out, teacher, X, C, rt.seed_frames)
+            loss = loss + a.distill_weight * l_kl
         for g in opt.param_groups:
             g["lr"] = a.lr * min(1.0, (it + 1) / 30.0)          # warm-up: Adam's moments start empty
         opt.zero_grad(set_to_none=True)
@@ -294,6 +329,8 @@ def main(argv=None):
                "level_ratio": ratio, "style": style, "control": control,
                "music_takes": sum(m is not None for m in music) if control else 0, "torch_numpy_gap": gap,
                "own_take_s": t_own, "minutes": (wall0 + time.time() - t_start) / 60.0}
+        if teacher is not None:
+            row["own_kl"] = float(l_kl.detach())
         if it % a.eval_every == 0:
             model.eval()
             row["val_nll"] = train_mod.evaluate(model, seqs, cfg, rng)

@@ -113,6 +113,20 @@ def distill_kl(mu, log_sigma, t_mu, t_log_sigma, mask):
     return (kl.mean(-1) * w).sum()
 
 
+def load_teacher(path, norm_mean, norm_std):
+    """The frozen model of weights file `path`, to distil from; it must read frames normalised as the
+    student's (same statistics), or its predictions mean something else."""
+    import numpy as np
+    from dance_synth_addon.core import weights as wmod
+    tensors, meta = wmod.load(path)
+    if not (np.allclose(meta["norm_mean"], norm_mean) and np.allclose(meta["norm_std"], norm_std)):
+        raise SystemExit(f"teacher {path} was trained on other normalisation statistics")
+    teacher = from_weights(tensors, meta)
+    for p in teacher.parameters():
+        p.requires_grad_(False)
+    return teacher
+
+
 def from_weights(tensors, meta):
     """A TCLSTM (eval mode) holding the tensors of a weights file (core/weights.py format)."""
     from training.config import Config

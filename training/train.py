@@ -22,8 +22,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from training import config as config_mod  # noqa: E402
 from training import data as data_mod  # noqa: E402
-from training.model import TCLSTM, distill_kl, from_weights, losses  # noqa: E402
-from dance_synth_addon.core import weights as wmod  # noqa: E402
+from training.model import TCLSTM, distill_kl, load_teacher, losses  # noqa: E402
 from dance_synth_addon.core import melody  # noqa: E402
 
 
@@ -204,12 +203,7 @@ def main(argv=None):
     history, start_epoch = restore(resume, model, opt)
     teacher = None
     if cfg.teacher and cfg.distill_weight > 0:
-        t_tensors, t_meta = wmod.load(os.path.join(ROOT, cfg.teacher))
-        if not (np.allclose(t_meta["norm_mean"], stats["mean"]) and np.allclose(t_meta["norm_std"], stats["std"])):
-            raise SystemExit(f"teacher {cfg.teacher} was trained on other normalisation statistics")
-        teacher = from_weights(t_tensors, t_meta)
-        for p in teacher.parameters():
-            p.requires_grad_(False)
+        teacher = load_teacher(os.path.join(ROOT, cfg.teacher), stats["mean"], stats["std"])
         log(f"distilling from {cfg.teacher} (weight {cfg.distill_weight})")
     # the last block's residual 1x1 conv feeds nothing (only skips are summed): tell DDP
     net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if ddp else model
