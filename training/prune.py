@@ -20,6 +20,7 @@ The checkpoint keeps the source's normalisation and melody statistics, so the sa
 """
 import argparse
 import dataclasses
+import hashlib
 import os
 import sys
 
@@ -34,6 +35,14 @@ from training import data as data_mod  # noqa: E402
 from training import train as train_mod  # noqa: E402
 from training.model import TCLSTM, from_weights  # noqa: E402
 from dance_synth_addon.core import weights as wmod  # noqa: E402
+
+
+def _sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def stats_of(meta):
@@ -292,7 +301,8 @@ def main(argv=None):
     cfg = dataclasses.replace(src_cfg, preset=src_cfg.preset + "-pruned", channels=a.channels, code=a.code,
                               epochs=a.epochs, lr=a.lr, distill_weight=a.distill_weight,
                               teacher=os.path.relpath(os.path.abspath(a.weights), ROOT) if a.distill_weight > 0 else "",
-                              notes={**src_cfg.notes, "pruned_from": os.path.basename(a.weights)})
+                              notes={**src_cfg.notes, "pruned_from": os.path.basename(a.weights),
+                                     "pruned_from_sha256": _sha256(a.weights)})
     skel, seqs, summary = data_mod.load_dataset(cfg.fps, a.data_dir, log=lambda *_: None)
     if a.limit_seqs:
         seqs = [d for d in seqs if not d["valid"]][:a.limit_seqs] + [d for d in seqs if d["valid"]][:2]
