@@ -1,12 +1,14 @@
 """Structured pruning: a trained weights file -> a narrower TC-LSTM as a train.py checkpoint (epoch 0).
 
     python training/prune.py dance_synth_addon/weights/tclstm.npz --run-dir runs/pruned   # cpu-narrow's shape
+    python training/prune.py dance_synth_addon/weights/tclstm.npz --run-dir runs/pr4 --channels 128 --code 256
     python training/train.py --run-dir runs/pruned        # fine-tunes it (resumes the checkpoint)
 
 The runtime's step is bound by the weight bytes it reads (benchmarks/inference.py), so a smaller
 shape is faster; starting it from the trained model's most used units keeps more of what that
 model learnt than training the shape from scratch. Units are ranked on the training windows by
-RMS activation x the norm of the weights that read them:
+activation spread (standard deviation: the means are kept, below) x the norm of the weights that
+read them:
 - code units m_j (skip sum -> LSTM input), ranked through the LSTM's input weights;
 - residual-stream channels (one set for every block, as the stream is a sum), through the dilated
   convs of all blocks; the first input layer's channels through the second;
