@@ -259,8 +259,7 @@ def main(argv=None):
         wmod.save(a.export, weights_tensors(model, base_tensors), m2)
         log(f"wrote {a.export} (iteration {it})")
         return
-    stats = {"mean": meta["norm_mean"], "std": meta["norm_std"], "control_scale": meta["control_scale"],
-             "melody": meta["melody_stats"]}
+    stats = train_mod.stats_of_weights(meta)
     _, seqs, _ = data_mod.load_dataset(cfg.fps, log=lambda *_: None)
     seqs = [d for d in seqs if d["style"] in cfg.styles]
     if a.limit_seqs:

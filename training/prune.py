@@ -47,12 +47,6 @@ def _sha256(path):
     return h.hexdigest()
 
 
-def stats_of(meta):
-    """The training statistics (train.prepare's dict) a weights file was made with."""
-    return {"mean": meta["norm_mean"], "std": meta["norm_std"], "control_scale": meta["control_scale"],
-            "melody": meta["melody_stats"]}
-
-
 def activations(model, batches):
     """Mean and mean square, over all frames, of each layer's units -> dict of (mean, meansq) arrays:
     'p1' (first input layer), 'h' (list: residual stream into each block), 'g' (list: gates), 'm'."""
@@ -206,15 +200,15 @@ def refit(teacher, student_t, keep, batches, ridge=1e-4):
         st = []
         for x, cc in batches:
             p = F.relu(teacher.in1(x.transpose(1, 2)))
-            st.append({"p1s": p[:, p1], "pre2": teacher.in2(p)[:, r], "c": cc.transpose(1, 2)})
+            pre2 = teacher.in2(p)
+            st.append({"p1s": p[:, p1], "pre2": pre2[:, r], "h": F.relu(pre2), "c": cc.transpose(1, 2)})
         fit = _LeastSquares()
         for s in st:
             fit.add(_taps(s["p1s"], ki, 1), _flat(s.pop("pre2")))
         w, b = fit.solve(ridge)
         out["in2.weight"], out["in2.bias"] = _conv_weight(w, ki), b
         w2, b2 = torch.from_numpy(out["in2.weight"]).float(), torch.from_numpy(b).float()
-        for (x, _), s in zip(batches, st):
-            s["h"] = F.relu(teacher.in2(F.relu(teacher.in1(x.transpose(1, 2)))))
+        for s in st:
             s["hs"] = F.relu(F.conv1d(F.pad(s.pop("p1s"), (ki - 1, 0)), w2, b2))
             s["skip"], s["gs"] = 0, []
         for bi, blk in enumerate(teacher.blocks):
@@ -308,7 +302,7 @@ def main(argv=None):
     skel, seqs, summary = data_mod.load_dataset(cfg.fps, a.data_dir, log=lambda *_: None)
     if a.limit_seqs:
         seqs = [d for d in seqs if not d["valid"]][:a.limit_seqs] + [d for d in seqs if d["valid"]][:2]
-    stats = stats_of(meta)
+    stats = train_mod.stats_of_weights(meta)
     train_mod.prepare(seqs, cfg, stats)
     rng = np.random.default_rng(cfg.seed)
     t = {k: v for k, v in tensors.items() if k not in ("seeds", "seed_styles")}

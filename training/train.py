@@ -45,6 +45,12 @@ def prepare(seqs, cfg, stats=None):
     return stats
 
 
+def stats_of_weights(meta):
+    """The statistics (prepare's dict) a weights file was trained with, from its meta."""
+    return {"mean": meta["norm_mean"], "std": meta["norm_std"], "control_scale": meta["control_scale"],
+            "melody": meta["melody_stats"]}
+
+
 def restore(resume, model, opt):
     """Load a checkpoint dict (or None) into model and optimizer -> (history, epochs done)."""
     if not resume:
