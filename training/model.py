@@ -21,6 +21,12 @@ class CausalConv(nn.Conv1d):
         return super().forward(F.pad(x, (self.left, 0)))
 
 
+def gate(z):
+    """The gated unit: tanh of the first half of the channels x sigmoid of the second."""
+    a, b = z.chunk(2, dim=1)
+    return torch.tanh(a) * torch.sigmoid(b)
+
+
 class ResidualControlBlock(nn.Module):
     """Dilated causal conv of the motion code + 1x1 conv of the controls, summed, gated;
     residual and skip outputs through 1x1 convs."""
@@ -33,9 +39,7 @@ class ResidualControlBlock(nn.Module):
         self.skip = nn.Conv1d(ch, code, 1)
 
     def forward(self, h, c):                    # h (B, ch, T), c (B, cond, T)
-        z = self.dil(h) + self.cond(c)
-        a, b = z.chunk(2, dim=1)
-        g = torch.tanh(a) * torch.sigmoid(b)
+        g = gate(self.dil(h) + self.cond(c))
         return h + self.res(g), self.skip(g)
 
 

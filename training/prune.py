@@ -35,7 +35,7 @@ sys.path.insert(0, ROOT)
 from training import config as config_mod  # noqa: E402
 from training import data as data_mod  # noqa: E402
 from training import train as train_mod  # noqa: E402
-from training.model import TCLSTM, from_weights  # noqa: E402
+from training.model import TCLSTM, from_weights, gate  # noqa: E402
 from dance_synth_addon.core import weights as wmod  # noqa: E402
 
 
@@ -71,9 +71,7 @@ def activations(model, batches):
             skips = 0
             for b, blk in enumerate(model.blocks):
                 add(f"h{b}", h)
-                z = blk.dil(h) + blk.cond(ct)
-                a, bb = z.chunk(2, dim=1)
-                g = torch.tanh(a) * torch.sigmoid(bb)
+                g = gate(blk.dil(h) + blk.cond(ct))
                 add(f"g{b}", g)
                 h = h + blk.res(g)
                 skips = skips + blk.skip(g)
@@ -222,15 +220,10 @@ def refit(teacher, student_t, keep, batches, ridge=1e-4):
             wd, bd = torch.from_numpy(out[p + "dil.weight"]).float(), torch.from_numpy(b).float()
             fit = _LeastSquares()
             for s in st:
-                z = blk.dil(s["h"]) + blk.cond(s["c"])
-                za, zb = z.chunk(2, dim=1)
-                g = torch.tanh(za) * torch.sigmoid(zb)
-                zs = F.conv1d(F.pad(s["hs"], ((kr - 1) * d, 0)), wd, bd, dilation=d) + \
-                    F.conv1d(s["c"], tt[p + "cond.weight"], tt[p + "cond.bias"])
-                zsa, zsb = zs.chunk(2, dim=1)
-                gs = torch.tanh(zsa) * torch.sigmoid(zsb)
-                s["h"] = s["h"] + blk.res(g)
-                s["skip"] = s["skip"] + blk.skip(g)[:, c]
+                gs = gate(F.conv1d(F.pad(s["hs"], ((kr - 1) * d, 0)), wd, bd, dilation=d) +
+                          F.conv1d(s["c"], tt[p + "cond.weight"], tt[p + "cond.bias"]))
+                s["h"], skip = blk(s["h"], s["c"])
+                s["skip"] = s["skip"] + skip
                 s["gs"].append(gs)
                 fit.add(_flat(gs), _flat(s["h"][:, r] - s["hs"]))
             w, b = fit.solve(ridge)
@@ -242,7 +235,7 @@ def refit(teacher, student_t, keep, batches, ridge=1e-4):
         nb = len(teacher.blocks)
         fit = _LeastSquares()
         for s in st:
-            fit.add(_flat(torch.cat(s["gs"], 1)), _flat(s["skip"]))
+            fit.add(_flat(torch.cat(s["gs"], 1)), _flat(s["skip"][:, c]))
         w, b = fit.solve(ridge)
         n = len(a[0])
         for bi in range(nb):
@@ -251,10 +244,10 @@ def refit(teacher, student_t, keep, batches, ridge=1e-4):
         # the LSTM's input map, to the teacher's input pre-activation
         wih, bih = teacher.lstm.weight_ih_l0, teacher.lstm.bias_ih_l0
         fit = _LeastSquares()
-        for (x, cc), s in zip(batches, st):
+        for s in st:
             ms = F.relu(F.conv1d(torch.cat(s["gs"], 1), torch.from_numpy(w.T[:, :, None].copy()).float(),
                                  torch.from_numpy(b).float()))
-            fit.add(_flat(ms), teacher.encode(x, cc).reshape(-1, wih.shape[1]) @ wih.T + bih)
+            fit.add(_flat(ms), _flat(F.relu(s["skip"])) @ wih.T + bih)     # the teacher's m = relu(skip sum)
         w, b = fit.solve(ridge)
         out["lstm.weight_ih_l0"], out["lstm.bias_ih_l0"] = np.ascontiguousarray(w.T), b
     return {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in out.items()}
