@@ -30,17 +30,19 @@ def numpy_run(model, seconds, takes, melody=None, foot_lock=False):
 
 
 def matmul_floor(model, n):
-    """Seconds for only the step's matrix products (each weight matrix times a vector), n times:
-    the memory-bandwidth floor of a step, whatever numpy does around them."""
-    net = model.net
-    ws = net.matrices()
-    xs = [np.ones((1, w.shape[0]), np.float32) for w in ws]
-    outs = [np.empty((1, w.shape[1]), np.float32) for w in ws]
+    """Seconds for only the step's matrix products (net.products(): d input rows every d frames), n
+    steps: the memory-bandwidth floor of a step, whatever numpy does around them. Also the weight
+    bytes read per step and the products per step, both averaged over frames."""
+    prods = model.net.products()
+    xs = [np.ones((d, w.shape[0]), np.float32) for w, d in prods]
+    outs = [np.empty((d, w.shape[1]), np.float32) for w, d in prods]
+    every = [(d, d - 1) for _, d in prods]
     t0 = time.perf_counter()
-    for _ in range(n):
-        for x, w, o in zip(xs, ws, outs):
-            np.dot(x, w, out=o)        # as the step calls them
-    return time.perf_counter() - t0, sum(w.nbytes for w in ws), len(ws)
+    for t in range(n):
+        for x, (w, _), o, (d, last) in zip(xs, prods, outs, every):
+            if t % d == last:
+                np.dot(x, w, out=o)        # as the step calls them
+    return (time.perf_counter() - t0, sum(w.nbytes / d for w, d in prods), sum(1 / d for _, d in prods))
 
 
 def numpy_steps_only(model, n, takes):
@@ -118,7 +120,7 @@ def main():
     print(f"\ntorch eager re-runs the encoder over its {R}-frame receptive field each step; numpy streams (ring buffers).")
     print(f"\n1 take with a melody line and foot lock (what the panel runs): {t_mel:.2f} s, "
           f"{a.seconds / t_mel:.0f}x real time.")
-    print(f"Matrix products alone ({nmat} per step, {nbytes / 1e6:.1f} MB of weights): {floor:.2f} s for {n} steps "
+    print(f"Matrix products alone ({nmat:.1f} per step, {nbytes / 1e6:.1f} MB of weights per step): {floor:.2f} s for {n} steps "
           f"({floor / n * 1000:.3f} ms/step, {nbytes * n / floor / 1e9:.0f} GB/s): the floor of one take at this model size.")
     secs = a.long_minutes * 60
     curve = np.sin(np.arange(int(secs * fps)) / 40.0)

@@ -54,6 +54,22 @@ def test_parity_random_weights_paper_sized(tmp_path):
     check(tensors, meta)
 
 
+def test_parity_deferred_and_plain_past_taps(tmp_path):
+    """Streaming defers a block's past-tap products when its dilation (>= 2) divides the longest
+    one (here 2 and 4 of 4) and multiplies every frame otherwise (1 and 3): both paths, 2 takes."""
+    from dance_synth_addon.core.features import layout
+    from dance_synth_addon.core.skeleton import Skeleton
+    cfg = Config(channels=16, code=24, lstm_hidden=16, dilations=(1, 3, 2, 4, 3, 2))
+    D = layout(len(Skeleton.default().names))["size"]
+    torch.manual_seed(1)
+    tm = TorchTCLSTM(cfg, D, 2)
+    tensors = {k: v.detach().numpy() for k, v in tm.state_dict().items()}
+    meta = {"config": cfg.to_dict(), "norm_mean": [0.0] * D, "styles": ["a", "b"]}
+    net = tclstm.TCLSTM(tensors, meta["config"])
+    assert [w is not None for w in net.w_past] == [False, False, True, True, False, True]
+    check(tensors, meta)
+
+
 def test_parity_bundled_weights():
     if not os.path.exists(W.DEFAULT_PATH):
         pytest.skip("no bundled weights file")

@@ -75,3 +75,27 @@ def test_slerp_matches_scipy():
     s = Slerp([0, 1], to_scipy(np.stack([a, b])))
     t = np.linspace(0, 1, 11)
     assert same_rot(quat.slerp(a[None], b[None], t), from_scipy(s(t)), 1e-9)
+
+
+def _continuity_frame_by_frame(q):
+    q = np.array(q, copy=True)
+    for t in range(1, len(q)):
+        q[t][np.sum(q[t] * q[t - 1], axis=-1) < 0] *= -1
+    return q
+
+
+def test_continuity_is_the_frame_by_frame_rule():
+    rng = np.random.default_rng(3)
+    # a smooth rotation track, each frame's sign drawn at random, 3 joints
+    track = R.from_rotvec(np.cumsum(rng.normal(0, 0.3, (400, 3, 3)), axis=0).reshape(-1, 3))
+    q = from_scipy(track).reshape(400, 3, 4)
+    q *= rng.choice([-1.0, 1.0], (400, 3, 1))
+    out = quat.continuity(q, axis=0)
+    np.testing.assert_array_equal(out, _continuity_frame_by_frame(q))
+    assert np.all(np.sum(out[1:] * out[:-1], axis=-1) >= 0)
+    np.testing.assert_allclose(np.abs(out), np.abs(q))           # only signs change
+    # along another axis, and with an exactly orthogonal neighbour (a dot of 0 resets the chain)
+    np.testing.assert_array_equal(quat.continuity(np.swapaxes(q, 0, 1), axis=1), np.swapaxes(out, 0, 1))
+    z = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, -0.6, 0.8, 0], [0, 0.6, -0.8, 0]])
+    np.testing.assert_array_equal(quat.continuity(z), _continuity_frame_by_frame(z))
+    assert quat.continuity(q[:1]).shape == (1, 3, 4)

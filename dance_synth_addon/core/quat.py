@@ -162,11 +162,19 @@ def from_yaw(angle):
 
 def continuity(q, axis=0):
     """Flip signs along `axis` so consecutive quaternions lie in one hemisphere (for interpolation)."""
-    q = np.array(q, copy=True)
-    q = np.moveaxis(q, axis, 0)
-    for t in range(1, q.shape[0]):
-        flip = np.sum(q[t] * q[t - 1], axis=-1) < 0
-        q[t][flip] *= -1
+    q = np.moveaxis(np.array(q, copy=True), axis, 0)
+    if q.shape[0] < 2:
+        return np.moveaxis(q, 0, axis)
+    # frame t is flipped iff an odd number of the original neighbour dots up to t are negative
+    # (negating is exact, so this is the frame-by-frame rule), unless a dot is exactly 0, which
+    # resets the sign chain there: then frame by frame
+    d = np.sum(q[1:] * q[:-1], axis=-1)
+    if np.any(d == 0):
+        for t in range(1, q.shape[0]):
+            q[t][np.sum(q[t] * q[t - 1], axis=-1) < 0] *= -1
+    else:
+        odd = np.logical_xor.accumulate(d < 0, axis=0)
+        q[1:][odd] *= -1
     return np.moveaxis(q, 0, axis)
 
 

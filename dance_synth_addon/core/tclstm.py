@@ -4,6 +4,10 @@ Every causal convolution keeps the products of its last inputs with all its taps
 (k-1)*d + 1 frames); the LSTM keeps (h, c). The dilated two-tap convs of all blocks share one
 ring of max(dilation) slots, in which frame t finds every block's past-tap term already summed
 (the slot is written d frames earlier), so one add joins them with the frame's control terms.
+A block of dilation d >= 2 needs its input's past-tap product only d frames later, so it keeps
+its last d inputs and multiplies them by the past tap together, once every d frames: that weight
+is read 1/d as often (8 of the 10 blocks at the paper's dilations: 0.8 of 12.2 MB a frame less),
+one product of d rows instead of d products of one.
 Several takes run together as a batch (B). The torch twin is training/model.py;
 tests/test_parity.py checks both agree, and that streaming equals the full-sequence evaluation
 here (`forward_sequence`, which keeps the plain structure the folds below are checked against).
@@ -116,6 +120,14 @@ class TCLSTM:
             fold.append(cum[b] @ (w[:, :2 * ch] + w[:, 2 * ch:]))
             self.past_init.append((-cum[b] @ w[:, 2 * ch:]).astype(np.float32))
         self.cond_b_stream = (self.cond_b + np.concatenate(fold)).astype(np.float32)
+        # streaming splits the taps of the blocks whose past-tap products are deferred (see the
+        # module docstring): d >= 2 and a divisor of the shared ring's length
+        S = max(self.dilations)
+        self.w_now, self.w_past = [], []
+        for conv, d in zip(self.dil, self.dilations):
+            split = d >= 2 and S % d == 0
+            self.w_now.append(np.ascontiguousarray(conv.wall[:, :2 * ch]) if split else None)
+            self.w_past.append(np.ascontiguousarray(conv.wall[:, 2 * ch:]) if split else None)
         # skip outputs are only summed: one matmul over the concatenated gates and a constant 1
         skip_w = np.concatenate([0.5 * t[f"blocks.{b}.skip.weight"][:, :, 0].T for b in range(nb)], axis=0)
         self.skip_b = np.sum([t[f"blocks.{b}.skip.bias"] for b in range(nb)], axis=0).astype(np.float32)
@@ -150,10 +162,14 @@ class TCLSTM:
         self.ls_min = np.float32(cfg["log_sigma_min"])
         self.ls_max = np.float32(cfg["log_sigma_max"])
 
-    def matrices(self):
-        """The weight matrices one step multiplies by (benchmarks/inference.py: the bandwidth floor)."""
-        return [self.in1.wall, self.in2.wall] + [c.wall for c in self.dil] + self.res_w[:-1] + \
-            [self.skip_w] + self.lstm + [self.head_w]
+    def products(self):
+        """[(weights, d)]: the streaming step's matrix products, each of d input rows every d frames
+        (d > 1 for the deferred past taps); benchmarks/inference.py times them alone, the bandwidth floor."""
+        dil = []
+        for conv, w_now, w_past, d in zip(self.dil, self.w_now, self.w_past, self.dilations):
+            dil += [(conv.wall, 1)] if w_past is None else [(w_now, 1), (w_past, d)]
+        return [(self.in1.wall, 1), (self.in2.wall, 1)] + dil + [(w, 1) for w in self.res_w[:-1]] + \
+            [(self.skip_w, 1)] + [(w, 1) for w in self.lstm] + [(self.head_w, 1)]
 
     # ---- conditioning: known in advance for the whole dance, so computed in one batch ----
     def cond_terms(self, cond):
@@ -231,13 +247,24 @@ class TCLSTM:
         s.p = np.zeros((B, 4 * ch), np.float32)
         s.r = np.zeros((B, ch), np.float32)
         s.gates = np.ones((B, nb * ch + 1), np.float32)       # the last column stays 1 (skip bias)
+        s.p_now, s.p_past = s.p[:, :2 * ch], s.p[:, 2 * ch:]
+        s.p_now_only = np.zeros((B, 2 * ch), np.float32)
         s.blocks = []
         for b, d in enumerate(self.dilations):
-            zb = s.acc[:, b * 2 * ch:(b + 1) * 2 * ch]
-            past = [s.R[k][:, b * 2 * ch:(b + 1) * 2 * ch] for k in range(S)]
-            s.blocks.append((self.dil[b].wall, zb, zb[:, :ch], zb[:, ch:], s.gates[:, b * ch:(b + 1) * ch],
-                             self.res_w[b] if b < nb - 1 else None, past, d))
-        s.p_now, s.p_past = s.p[:, :2 * ch], s.p[:, 2 * ch:]
+            cols = slice(b * 2 * ch, (b + 1) * 2 * ch)
+            zb = s.acc[:, cols]
+            res_w = self.res_w[b] if b < nb - 1 else None
+            common = (zb, zb[:, :ch], zb[:, ch:], s.gates[:, b * ch:(b + 1) * ch], res_w)
+            if self.w_past[b] is None:   # both taps in one product, the past one into its slot
+                past = [s.R[k][:, cols] for k in range(S)]
+                s.blocks.append((self.dil[b].wall, s.p, s.p_now) + common + (d, None, past))
+            else:                        # the last d inputs, by the past tap every d frames
+                ins = np.zeros((d, B, ch), np.float32)
+                prod = np.zeros((d * B, 2 * ch), np.float32)
+                # the slots of frames t+1 .. t+d, for t + 1 a multiple of d (d divides S: no wrap)
+                dest = [s.R[a:a + d, :, cols] for a in range(0, S, d)]
+                defer = (ins, ins.reshape(d * B, ch), self.w_past[b], prod, prod.reshape(d, B, 2 * ch), dest)
+                s.blocks.append((self.w_now[b], s.p_now_only, s.p_now_only) + common + (d, defer, None))
         L = len(self.lstm)
         s.z = np.zeros((B, self.h_at[-1] + H), np.float32)
         s.z[:, 0] = 1.0
@@ -273,11 +300,18 @@ class TCLSTM:
         np.maximum(h, s.zeros_ch, out=h)
         S = s.R.shape[0]
         np.add(s.R[t % S], cond_t, out=s.acc)
-        p, p_now, p_past, r = s.p, s.p_now, s.p_past, s.r
-        for wall, z, za, zb, g, res_w, past, d in s.blocks:
-            np.dot(h, wall, out=p)
+        r = s.r
+        for w, p, p_now, z, za, zb, g, res_w, d, defer, past in s.blocks:
+            np.dot(h, w, out=p)
             z += p_now
-            np.copyto(past[(t + d) % S], p_past)
+            if defer is None:
+                np.copyto(past[(t + d) % S], s.p_past)
+            else:
+                ins, ins_rows, w_past, prod, prod_frames, dest = defer
+                np.copyto(ins[t % d], h)
+                if t % d == d - 1:
+                    np.dot(ins_rows, w_past, out=prod)
+                    np.copyto(dest[(t + 1) % S // d], prod_frames)
             np.tanh(z, out=z)
             np.add(zb, s.ones_ch, out=zb)
             np.multiply(za, zb, out=g)
