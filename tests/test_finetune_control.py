@@ -87,3 +87,41 @@ def test_own_takes_distillation(tiny_weights_path, tmp_path):
     out_path = str(tmp_path / "ft.npz")
     FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--export", out_path])
     assert synth.Model(out_path).meta["training"]["finetune_control"]["teacher"] == os.path.basename(tiny_weights_path)
+
+
+def test_foot_loss_is_the_pfc_of_the_own_takes_and_a_step_lowers_it(tiny_weights_path, tmp_path):
+    """foot_loss is evaluate.pfc of the decoded own takes (as the numpy decode sees them); a gradient
+    step on it alone lowers it; a run with --foot-weight logs it and exports the weight."""
+    import torch
+    from training import evaluate, finetune_control as FT
+    from training.model import from_weights
+    from dance_synth_addon.core import features, synth, weights as wmod
+    from dance_synth_addon.core.skeleton import fk
+    t, meta = wmod.load(tiny_weights_path)
+    rt = synth.Model(tiny_weights_path)
+    rng = np.random.default_rng(0)
+    seqs = [{"x": rng.normal(0, 0.3, (300, rt.D)).astype(np.float32), "melody": np.full(300, 3.0)}]
+    X, C, E, _ = FT.own_takes(rt, seqs, [(0, 0), (0, 10)], "waltz", 0, control=False)
+    model = from_weights(t, meta)
+    loss = FT.foot_loss(rt, FT.own_sample(rt, FT.own_outputs(model, X, C), E))
+    S, Dc = rt.seed_frames, rt.D - 2
+    want = []
+    for b in range(2):
+        x = np.zeros((X.shape[1] - S, rt.D))
+        x[:, :Dc] = X[b, S:, :Dc] * rt.std[:Dc] + rt.mean[:Dc]
+        rot, root, _ = features.decode(rt.skel, x)
+        want.append(evaluate.pfc(rt.skel, fk(rt.skel, rot, root)[0], rt.fps))
+    assert abs(float(loss.detach()) - np.mean(want)) < 1e-3 * np.mean(want)
+    opt = torch.optim.SGD(model.parameters(), lr=1e-3 / max(float(loss), 1e-6))
+    loss.backward()
+    opt.step()
+    with torch.no_grad():
+        after = FT.foot_loss(rt, FT.own_sample(rt, FT.own_outputs(model, X, C), E))
+    assert float(after) < float(loss)
+    run = str(tmp_path / "ft")
+    FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--limit-seqs", "14", "--own-batch", "2",
+             "--eval-every", "5", "--max-iterations", "1", "--foot-weight", "0.01"])
+    assert np.isfinite(rows(run)[0]["own_pfc"]) and rows(run)[0]["own_pfc"] >= 0
+    out_path = str(tmp_path / "ft.npz")
+    FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--export", out_path])
+    assert synth.Model(out_path).meta["training"]["finetune_control"]["foot_weight"] == 0.01

@@ -304,3 +304,34 @@ def test_prune_refit_reproduces_at_full_width_and_beats_the_selection(tmp_path):
     err_fit = np.sqrt(np.mean((outputs(fit, 10, 20) - want) ** 2))
     print(f"tiny model to 10 channels, code 20: RMS error of mu {err_sel:.4f} selected, {err_fit:.4f} refitted")
     assert err_fit < 0.9 * err_sel     # bundled weights to cpu-narrow: validation NLL +1.28 -> -0.01
+
+
+def test_torch_foot_positions_and_pfc_match_numpy_decode_fk_and_evaluate():
+    """training/kinematics (the fine-tuner's foot-contact term) against features.decode + skeleton.fk
+    and evaluate.pfc, on smooth random feature frames; its gradient is finite."""
+    from dance_synth_addon.core import features
+    from training import evaluate, kinematics
+    skel = Skeleton.default()
+    lay = features.layout(len(skel.names))
+    rng = np.random.default_rng(4)
+    B, T, fps = 2, 90, 30.0
+    x = np.zeros((B, T, lay["size"]))
+    walk = np.cumsum(rng.normal(0, 1, (B, T, lay["size"])), axis=1)
+    x[..., lay["root"][0]] = 0.02 * np.sin(walk[..., 0] / 4)                 # heading change, rad/frame
+    x[..., lay["root"][0] + 1:lay["root"][0] + 3] = 0.01 * np.sin(walk[..., 1:3] / 3)   # steps, m/frame
+    x[..., lay["root"][0] + 3] = 0.9 + 0.05 * np.sin(walk[..., 3] / 5)       # root height
+    r0, r1 = lay["rot"]
+    x[..., r0:r1] = 0.4 * np.sin(walk[..., r0:r1] / 6)
+    xt = torch.tensor(x, requires_grad=True)
+    feet, root = kinematics.foot_positions(skel, xt)
+    got = kinematics.pfc(feet, root, fps)
+    idx = skel.idx(kinematics.FOOT_JOINTS)
+    for b in range(B):
+        rot, root_np, _ = features.decode(skel, x[b])
+        pos, _ = fk(skel, rot, root_np)
+        np.testing.assert_allclose(feet[b].detach().numpy(), pos[:, idx], atol=1e-9)
+        np.testing.assert_allclose(root[b].detach().numpy(), root_np, atol=1e-9)
+        want = evaluate.pfc(skel, pos, fps)
+        assert want > 0.1 and abs(float(got[b].detach()) - want) < 1e-4 * want
+    got.sum().backward()
+    assert torch.isfinite(xt.grad).all() and float(xt.grad[..., r0:r1].abs().sum()) > 0

@@ -20,6 +20,9 @@ benchmarks/RESULTS_control.md). Each step here adds, to train.py's own loss on a
 With --teacher (a larger model, e.g. the one a smaller model was pruned from), the step also adds
 KL(teacher || model) over the own takes' free frames: the teacher's next-frame distribution from
 where the model's own dance has gone, in random takes (--random-share) as in controlled ones.
+With --foot-weight, the step also adds the own takes' PFC (EDGE's physical foot contact score,
+evaluate.pfc: both feet sliding while the root accelerates), from feet decoded in torch
+(training/kinematics), so that following a melody does not cost foot contact.
 Requests are training-split dances' own lines and (--music-share) the music melody lines of their
 songs, mapped onto the style exactly as at synthesis; drawn shapes, the example song and the
 validation dances and their songs stay held out.
@@ -37,7 +40,7 @@ import torch.nn.functional as F
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from training import data as data_mod, train as train_mod  # noqa: E402
+from training import data as data_mod, kinematics, train as train_mod  # noqa: E402
 from training.model import distill_kl, from_weights, load_teacher, losses  # noqa: E402
 from dance_synth_addon.core import features, melody, synth, weights as wmod  # noqa: E402
 
@@ -150,13 +153,29 @@ def own_distill_loss(mu, ls, teacher, X, C, seed_frames):
     return distill_kl(mu, ls, t_mu, t_ls, mask)
 
 
+def own_sample(rt, outputs, E):
+    """The free frames S..L-1 of the own takes re-derived with gradients (normalised): mean + spread x
+    the draws the numpy takes used; outputs from own_outputs."""
+    mu, ls = outputs                                                                 # frames 1..L-1
+    return (mu + ls.exp() * torch.from_numpy(E[:, 1:]))[:, rt.seed_frames - 1:]
+
+
+def foot_loss(rt, sample):
+    """EDGE's PFC (x 10^4, evaluate.pfc) of the own takes' free frames, mean over takes: both feet moving
+    while the root accelerates, from the decoded feet (training/kinematics), so the gradient reaches the
+    rotations synthesis decodes, not only the velocity features."""
+    Dc = rt.D - 2
+    x = sample * torch.from_numpy(rt.std[:Dc]).float() + torch.from_numpy(rt.mean[:Dc]).float()
+    feet, root = kinematics.foot_positions(rt.skel, x)
+    return kinematics.pfc(feet, root, rt.fps).mean()
+
+
 def melody_loss(model, rt, X, C, E, req, style, level_sigma_s=LEVEL_SIGMA_S, outputs=None):
     """-> (loss, |torch sample - numpy sample| max, produced/requested level ratio). outputs: the
     model's (mu, log_sigma) over the takes when already computed (own_outputs)."""
     S = rt.seed_frames
     Dc = rt.D - 2
-    mu, ls = outputs if outputs is not None else own_outputs(model, X, C)            # frames 1..L-1
-    sample = (mu + ls.exp() * torch.from_numpy(E[:, 1:]))[:, S - 1:]                # frames S..L-1
+    sample = own_sample(rt, outputs if outputs is not None else own_outputs(model, X, C), E)
     gap = float((sample.detach() - torch.from_numpy(X[:, S:, :Dc])).abs().max())
     sp = features.melody_speed_index(rt.skel)
     v = sample[..., torch.from_numpy(sp.ravel())].view(*sample.shape[:2], *sp.shape)
@@ -213,6 +232,8 @@ def main(argv=None):
     ap.add_argument("--teacher", help="weights file to distil from on the own takes (same normalisation)")
     ap.add_argument("--distill-weight", type=float, default=1.0,
                     help="x KL(teacher || model) over the own takes' free frames (with --teacher)")
+    ap.add_argument("--foot-weight", type=float, default=0.0,
+                    help="x the PFC of the own takes (foot_loss; 0: off, the shipped weights' recipe)")
     ap.add_argument("--eval-every", type=int, default=60, help="iterations between quick r checks")
     ap.add_argument("--export", help="write the fine-tuned weights here and stop")
     ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
@@ -249,7 +270,8 @@ def main(argv=None):
         run_args = ck["args"] if ck is not None else vars(a)       # the training run's settings
         m2["training"]["finetune_control"] = {
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": run_args.get("level_sigma", LEVEL_SIGMA_S), "window": WINDOW,
-            **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "random_share", "music_share")},
+            **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "random_share", "music_share",
+                                                 "foot_weight")},
             "teacher": os.path.basename(run_args["teacher"]) if run_args.get("teacher") else None,
             "distill_weight": run_args.get("distill_weight", 0.0) if run_args.get("teacher") else 0.0,
             "music_map": run_args.get("music_map", "linear"),
@@ -317,6 +339,9 @@ def main(argv=None):
         if teacher is not None:
             l_kl = own_distill_loss(*out, teacher, X, C, rt.seed_frames)
             loss = loss + a.distill_weight * l_kl
+        if a.foot_weight > 0:
+            l_foot = foot_loss(rt, own_sample(rt, out, E))
+            loss = loss + a.foot_weight * l_foot
         for g in opt.param_groups:
             g["lr"] = a.lr * min(1.0, (it + 1) / 30.0)          # warm-up: Adam's moments start empty
         opt.zero_grad(set_to_none=True)
@@ -330,6 +355,8 @@ def main(argv=None):
                "own_take_s": t_own, "minutes": (wall0 + time.time() - t_start) / 60.0}
         if teacher is not None:
             row["own_kl"] = float(l_kl.detach())
+        if a.foot_weight > 0:
+            row["own_pfc"] = float(l_foot.detach())
         if it % a.eval_every == 0:
             model.eval()
             row["val_nll"] = train_mod.evaluate(model, seqs, cfg, rng)
