@@ -125,3 +125,8 @@ def test_foot_loss_is_the_pfc_of_the_own_takes_and_a_step_lowers_it(tiny_weights
     out_path = str(tmp_path / "ft.npz")
     FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--export", out_path])
     assert synth.Model(out_path).meta["training"]["finetune_control"]["foot_weight"] == 0.01
+    run2 = str(tmp_path / "ft2")                      # random takes only, the term on controlled ones only
+    FT.main(["--run-dir", run2, "--weights", tiny_weights_path, "--limit-seqs", "14", "--own-batch", "2",
+             "--eval-every", "5", "--max-iterations", "1", "--foot-weight", "0.01", "--foot-takes", "controlled",
+             "--random-share", "1.0"])
+    assert "own_pfc" not in rows(run2)[0] and not rows(run2)[0]["control"]

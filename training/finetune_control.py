@@ -234,6 +234,8 @@ def main(argv=None):
                     help="x KL(teacher || model) over the own takes' free frames (with --teacher)")
     ap.add_argument("--foot-weight", type=float, default=0.0,
                     help="x the PFC of the own takes (foot_loss; 0: off, the shipped weights' recipe)")
+    ap.add_argument("--foot-takes", choices=("all", "controlled"), default="all",
+                    help="which own takes the foot term reads: all, or only those with the control on")
     ap.add_argument("--eval-every", type=int, default=60, help="iterations between quick r checks")
     ap.add_argument("--export", help="write the fine-tuned weights here and stop")
     ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
@@ -272,6 +274,7 @@ def main(argv=None):
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": run_args.get("level_sigma", LEVEL_SIGMA_S), "window": WINDOW,
             **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "random_share", "music_share",
                                                  "foot_weight")},
+            "foot_takes": run_args.get("foot_takes", "all"),
             "teacher": os.path.basename(run_args["teacher"]) if run_args.get("teacher") else None,
             "distill_weight": run_args.get("distill_weight", 0.0) if run_args.get("teacher") else 0.0,
             "music_map": run_args.get("music_map", "linear"),
@@ -339,7 +342,8 @@ def main(argv=None):
         if teacher is not None:
             l_kl = own_distill_loss(*out, teacher, X, C, rt.seed_frames)
             loss = loss + a.distill_weight * l_kl
-        if a.foot_weight > 0:
+        foot = a.foot_weight > 0 and (control or a.foot_takes == "all")
+        if foot:
             l_foot = foot_loss(rt, own_sample(rt, out, E))
             loss = loss + a.foot_weight * l_foot
         for g in opt.param_groups:
@@ -355,7 +359,7 @@ def main(argv=None):
                "own_take_s": t_own, "minutes": (wall0 + time.time() - t_start) / 60.0}
         if teacher is not None:
             row["own_kl"] = float(l_kl.detach())
-        if a.foot_weight > 0:
+        if foot:
             row["own_pfc"] = float(l_foot.detach())
         if it % a.eval_every == 0:
             model.eval()
