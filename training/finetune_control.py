@@ -170,12 +170,11 @@ def foot_loss(rt, sample):
     return kinematics.pfc(feet, root, rt.fps).mean()
 
 
-def melody_loss(model, rt, X, C, E, req, style, level_sigma_s=LEVEL_SIGMA_S, outputs=None):
-    """-> (loss, |torch sample - numpy sample| max, produced/requested level ratio). outputs: the
-    model's (mu, log_sigma) over the takes when already computed (own_outputs)."""
+def melody_loss(rt, X, sample, req, style, level_sigma_s=LEVEL_SIGMA_S):
+    """sample: the own takes' free frames from own_sample -> (loss, |torch sample - numpy sample| max,
+    produced/requested level ratio)."""
     S = rt.seed_frames
     Dc = rt.D - 2
-    sample = own_sample(rt, outputs if outputs is not None else own_outputs(model, X, C), E)
     gap = float((sample.detach() - torch.from_numpy(X[:, S:, :Dc])).abs().max())
     sp = features.melody_speed_index(rt.skel)
     v = sample[..., torch.from_numpy(sp.ravel())].view(*sample.shape[:2], *sp.shape)
@@ -337,14 +336,15 @@ def main(argv=None):
                                      gain=a.control_gain, integral=a.control_integral)
         t_own = time.time() - t0
         out = own_outputs(model, X, C)
-        l_mel, gap, ratio = melody_loss(model, rt, X, C, E, req, style, a.level_sigma, outputs=out)
+        sample = own_sample(rt, out, E)
+        l_mel, gap, ratio = melody_loss(rt, X, sample, req, style, a.level_sigma)
         loss = l_data + a.melody_weight * l_mel
         if teacher is not None:
             l_kl = own_distill_loss(*out, teacher, X, C, rt.seed_frames)
             loss = loss + a.distill_weight * l_kl
         foot = a.foot_weight > 0 and (control or a.foot_takes == "all")
         if foot:
-            l_foot = foot_loss(rt, own_sample(rt, out, E))
+            l_foot = foot_loss(rt, sample)
             loss = loss + a.foot_weight * l_foot
         for g in opt.param_groups:
             g["lr"] = a.lr * min(1.0, (it + 1) / 30.0)          # warm-up: Adam's moments start empty
