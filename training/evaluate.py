@@ -38,8 +38,9 @@ import torch.nn as nn
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from training import data as data_mod  # noqa: E402
+from training.kinematics import FOOT_JOINTS  # noqa: E402
 from dance_synth_addon.core import features, melody, synth  # noqa: E402
-from dance_synth_addon.core.skeleton import fk, FEET, TOES, MELODY_JOINTS  # noqa: E402
+from dance_synth_addon.core.skeleton import fk, FEET, MELODY_JOINTS  # noqa: E402
 
 HIT_TOLERANCE_S = 0.1        # rhythm hit rate: a motion beat within this of a music beat is a hit
 BAS_SIGMA_S = 3.0 / 60.0     # Bailando: sigma = 3 frames at 60 fps
@@ -148,7 +149,7 @@ def pfc(skel, pos, fps):
     ra[:, 1] = np.maximum(ra[:, 1], 0)
     ra = np.linalg.norm(ra, axis=-1)
     ra /= max(ra.max(), 1e-12)
-    idx = [skel.index[n] for n in (FEET[0], TOES[0], FEET[1], TOES[1])]
+    idx = skel.idx(FOOT_JOINTS)
     feet = pos[:, idx][:, :, [0, 2]]
     fv = np.linalg.norm(feet[2:] - feet[1:-1], axis=-1)
     left, right = np.minimum(fv[:, 0], fv[:, 1]), np.minimum(fv[:, 2], fv[:, 3])

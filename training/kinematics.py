@@ -6,7 +6,7 @@ import torch
 from dance_synth_addon.core import features
 from dance_synth_addon.core.skeleton import FEET, TOES
 
-FOOT_JOINTS = (FEET[0], TOES[0], FEET[1], TOES[1])   # evaluate.pfc's order
+FOOT_JOINTS = (FEET[0], TOES[0], FEET[1], TOES[1])   # the joints PFC reads, here and in evaluate.pfc
 
 
 def _qmul(a, b):
