@@ -14,7 +14,8 @@ here (`forward_sequence`, which keeps the plain structure the folds below are ch
 
 Speed (benchmarks/inference.py): a step is 25 matrix products (+ the deferred ones, 1.9 a frame on
 average) over 11.4 MB of weights at the paper's widths, so it is bound by memory bandwidth, and
-every other numpy call is overhead. Hence the weights are stored pre-arranged, with exact power-of-two scalings and the biases folded where that saves a call:
+every other numpy call is overhead. Hence the weights are stored pre-arranged, with exact
+power-of-two scalings and the biases folded where that saves a call:
 - every logistic is computed as sigmoid(x) = (1 + tanh(x / 2)) / 2, the 1/2 inside folded into
   the weights that make x and the 1/2 outside into the weights that read the gate, so each gated
   unit costs one tanh;
