@@ -112,12 +112,12 @@ def test_foot_loss_is_the_pfc_of_the_own_takes_and_a_step_lowers_it(tiny_weights
         rot, root, _ = features.decode(rt.skel, x)
         want.append(evaluate.pfc(rt.skel, fk(rt.skel, rot, root)[0], rt.fps))
     assert abs(float(loss.detach()) - np.mean(want)) < 1e-3 * np.mean(want)
-    opt = torch.optim.SGD(model.parameters(), lr=1e-3 / max(float(loss), 1e-6))
+    opt = torch.optim.SGD(model.parameters(), lr=1e-3 / max(float(loss.detach()), 1e-6))
     loss.backward()
     opt.step()
     with torch.no_grad():
         after = FT.foot_loss(rt, FT.own_sample(rt, FT.own_outputs(model, X, C), E))
-    assert float(after) < float(loss)
+    assert float(after) < float(loss.detach())
     run = str(tmp_path / "ft")
     FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--limit-seqs", "14", "--own-batch", "2",
              "--eval-every", "5", "--max-iterations", "1", "--foot-weight", "0.01"])
