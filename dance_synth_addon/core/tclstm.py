@@ -29,6 +29,10 @@ power-of-two scalings and the biases folded where that saves a call:
 """
 import numpy as np
 
+# the step's ufuncs, bound once and given their output positionally (60 ns less per call than
+# np.<name>(..., out=...), ~110 calls a step)
+_dot, _add, _mul, _tanh, _max, _copyto = np.dot, np.add, np.multiply, np.tanh, np.maximum, np.copyto
+
 
 class _Conv:
     """Causal conv: torch weight (out, in, k); output(t) = b + sum_i W[:, :, i] x(t - (k-1-i) d).
@@ -71,10 +75,10 @@ class _Conv:
         """x (B, in) at frame t -> output(t) written into out (B, out); ring_views from new_ring."""
         ring, views = ring_views
         s = self.span
-        np.dot(x, self.wall, out=ring[t % s])
-        np.add(views[t % s][0], self.b, out=out)
+        _dot(x, self.wall, ring[t % s])
+        _add(views[t % s][0], self.b, out)
         for j in range(1, self.k):
-            out += views[(t - j * self.d) % s][j]
+            _add(out, views[(t - j * self.d) % s][j], out)
         return out
 
 
@@ -139,9 +143,10 @@ class TCLSTM:
         L = cfg["lstm_layers"]
         # LSTM: one buffer z = [1, m, 1, h_0, 1, h_1, ...]; layer 0 reads [1, m, 1, h_0], layer l
         # [h_(l-1), 1, h_l], the head [1, h_last], each bias the row under a 1. Gates reordered
-        # i, f, o, g, the logistic ones halved (one tanh, then one +1 over 3H). Each h is kept
-        # doubled (2h = (1 + tanh) tanh(c)), so whatever reads h takes a 1/2.
-        order = np.concatenate([np.arange(0, 2 * H), np.arange(3 * H, 4 * H), np.arange(2 * H, 3 * H)])
+        # o, i, f, g, the logistic ones halved (one tanh, then one +1 over 3H); the step keeps c
+        # right after g, so [i, f] * [g, c] is one multiply. Each h is kept doubled
+        # (2h = (1 + tanh) tanh(c)), so whatever reads h takes a 1/2.
+        order = np.concatenate([np.arange(3 * H, 4 * H), np.arange(0, 2 * H), np.arange(2 * H, 3 * H)])
         half_g = np.concatenate([np.full(3 * H, 0.5), np.ones(H)])
         self.h_at = [1 + self.code + l * (H + 1) + 1 for l in range(L)]   # where h_l starts in z
         self.lstm = []
@@ -194,17 +199,17 @@ class TCLSTM:
     def _lstm_layers(self, s):
         """One frame through the LSTM stack; s.z[:, 1:1 + code] holds its input. h_l and c_l are
         updated in place."""
-        for w, x, g, (gi, gf, go, gg, g3), c, h in zip(self.lstm, s.lstm_in, s.g, s.gv, s.c, s.hv):
-            np.dot(x, w, out=g)
-            np.tanh(g, out=g)
-            np.add(g3, s.ones_3h, out=g3)
-            # c' = sigmoid(f) c + sigmoid(i) tanh(g) = ((1 + tf) c + (1 + ti) tg) / 2
-            c *= gf
-            np.multiply(gi, gg, out=s.tmp)
-            c += s.tmp
-            np.multiply(c, s.halves_h, out=c)
-            np.tanh(c, out=h)
-            h *= go
+        ones_3h, halves_h, product = s.ones_3h, s.halves_h, s.gate_product
+        for w, x, (g4, go, g3, gif, ggc, gg, c), h in zip(self.lstm, s.lstm_in, s.gv, s.hv):
+            product(x, w, g4)
+            _tanh(g4, g4)
+            _add(g3, ones_3h, g3)
+            # c' = sigmoid(i) tanh(g) + sigmoid(f) c = ((1 + ti) tg + (1 + tf) c) / 2
+            _mul(gif, ggc, ggc)
+            _add(gg, c, c)
+            _mul(c, halves_h, c)
+            _tanh(c, h)
+            _mul(h, go, h)
 
     # ---- full-sequence evaluation (reference for the streaming path and for teacher forcing) ----
     def forward_sequence(self, x, cond):
@@ -239,7 +244,6 @@ class TCLSTM:
         ch, H, nb = self.ch, self.H, self.nb
         s.in_rings = [self.in1.new_ring(B), self.in2.new_ring(B)]
         s.h1 = np.zeros((B, self.in1.out), np.float32)
-        s.h = np.zeros((B, ch), np.float32)                   # the residual stream (without its biases)
         S = max(self.dilations)
         s.R = np.zeros((S, B, nb * 2 * ch), np.float32)       # past-tap terms by the frame that reads them
         for b, d in enumerate(self.dilations):
@@ -250,22 +254,27 @@ class TCLSTM:
         s.gates = np.ones((B, nb * ch + 1), np.float32)       # the last column stays 1 (skip bias)
         s.p_now, s.p_past = s.p[:, :2 * ch], s.p[:, 2 * ch:]
         s.p_now_only = np.zeros((B, 2 * ch), np.float32)
+        # the residual stream: block b reads its own input buffer, one of n_in (a deferred block keeps
+        # its last d inputs, frame t in slot t % d), and writes block b+1's as input + residual
+        ins = [np.zeros((d if self.w_past[b] is not None else 1, B, ch), np.float32)
+               for b, d in enumerate(self.dilations)]
         s.blocks = []
         for b, d in enumerate(self.dilations):
             cols = slice(b * 2 * ch, (b + 1) * 2 * ch)
             zb = s.acc[:, cols]
             res_w = self.res_w[b] if b < nb - 1 else None
-            common = (zb, zb[:, :ch], zb[:, ch:], s.gates[:, b * ch:(b + 1) * ch], res_w)
+            nxt = (list(ins[b + 1]), len(ins[b + 1])) if b < nb - 1 else (None, 1)
+            common = (zb, zb[:, :ch], zb[:, ch:], s.gates[:, b * ch:(b + 1) * ch], res_w, d)
             if self.w_past[b] is None:   # both taps in one product, the past one into its slot
                 past = [s.R[k][:, cols] for k in range(S)]
-                s.blocks.append((self.dil[b].wall, s.p, s.p_now) + common + (d, None, past))
+                s.blocks.append((self.dil[b].wall, s.p, s.p_now) + common + (None, past) + nxt)
             else:                        # the last d inputs, by the past tap every d frames
-                ins = np.zeros((d, B, ch), np.float32)
                 prod = np.zeros((d * B, 2 * ch), np.float32)
                 # the slots of frames t+1 .. t+d, for t + 1 a multiple of d (d divides S: no wrap)
                 dest = [s.R[a:a + d, :, cols] for a in range(0, S, d)]
-                defer = (ins, ins.reshape(d * B, ch), self.w_past[b], prod, prod.reshape(d, B, 2 * ch), dest)
-                s.blocks.append((self.w_now[b], s.p_now_only, s.p_now_only) + common + (d, defer, None))
+                defer = (ins[b].reshape(d * B, ch), self.w_past[b], prod, prod.reshape(d, B, 2 * ch), dest)
+                s.blocks.append((self.w_now[b], s.p_now_only, s.p_now_only) + common + (defer, None) + nxt)
+        s.first_in = (list(ins[0]), len(ins[0]))
         L = len(self.lstm)
         s.z = np.zeros((B, self.h_at[-1] + H), np.float32)
         s.z[:, 0] = 1.0
@@ -275,17 +284,18 @@ class TCLSTM:
         s.lstm_in = [s.z[:, :self.h_at[0] + H]] + [s.z[:, self.h_at[l - 1]:self.h_at[l] + H] for l in range(1, L)]
         s.hv = [s.z[:, a:a + H] for a in self.h_at]
         s.head_in = s.z[:, self.h_at[-1] - 1:]
-        s.g = [np.zeros((B, 4 * H), np.float32) for _ in range(L)]
-        s.gv = [(g[:, :H], g[:, H:2 * H], g[:, 2 * H:3 * H], g[:, 3 * H:], g[:, :3 * H]) for g in s.g]
-        s.c = [np.zeros((B, H), np.float32) for _ in range(L)]
-        s.tmp = np.zeros((B, H), np.float32)
+        # per layer [o, i, f, g | c]: the gates, then the cell state
+        s.gc = [np.zeros((B, 5 * H), np.float32) for _ in range(L)]
+        s.gv = [(g[:, :4 * H], g[:, :H], g[:, :3 * H], g[:, H:3 * H], g[:, 3 * H:], g[:, 3 * H:4 * H], g[:, 4 * H:])
+                for g in s.gc]
         # constants of the step's elementwise operations (see the module docstring)
-        s.zeros_h1, s.zeros_ch, s.zeros_m = np.zeros_like(s.h1), np.zeros_like(s.h), np.zeros_like(s.m)
+        s.zeros_h1, s.zeros_ch, s.zeros_m = np.zeros_like(s.h1), np.zeros((B, ch), np.float32), np.zeros_like(s.m)
         s.ones_ch = np.ones((B, ch), np.float32)
         s.ones_3h = np.ones((B, 3 * H), np.float32)
         s.halves_h = np.full((B, H), 0.5, np.float32)
-        # m is a slice of z's rows: contiguous for one take only, which np.dot's out requires
+        # m and the gates are slices of rows: contiguous for one take only, which np.dot's out requires
         s.skip_product = np.dot if s.m.flags.c_contiguous else np.matmul
+        s.gate_product = np.dot if s.gv[0][0].flags.c_contiguous else np.matmul
         return s
 
     def step(self, s, x, cond_t):
@@ -294,33 +304,37 @@ class TCLSTM:
         new arrays."""
         t = s.t
         x = np.asarray(x, np.float32)
-        h1, h = s.h1, s.h
+        h1 = s.h1
         self.in1.step(s.in_rings[0], t, x, h1)
-        np.maximum(h1, s.zeros_h1, out=h1)
-        self.in2.step(s.in_rings[1], t, h1, h)
-        np.maximum(h, s.zeros_ch, out=h)
+        _max(h1, s.zeros_h1, h1)
         S = s.R.shape[0]
-        np.add(s.R[t % S], cond_t, out=s.acc)
-        r = s.r
-        for w, p, p_now, z, za, zb, g, res_w, d, defer, past in s.blocks:
-            np.dot(h, w, out=p)
-            z += p_now
+        _add(s.R[t % S], cond_t, s.acc)
+        r, ones_ch = s.r, s.ones_ch
+        # each block's input is its own buffer (a deferred block's: the slot of frame t among its
+        # last d), which the block before writes as input + residual: no copy of the stream
+        inputs, n_in = s.first_in
+        h = inputs[t % n_in]
+        self.in2.step(s.in_rings[1], t, h1, h)
+        _max(h, s.zeros_ch, h)
+        for w, p, p_now, z, za, zb, g, res_w, d, defer, past, inputs, n_in in s.blocks:
+            _dot(h, w, p)
+            _add(z, p_now, z)
             if defer is None:
-                np.copyto(past[(t + d) % S], s.p_past)
-            else:
-                ins, ins_rows, w_past, prod, prod_frames, dest = defer
-                np.copyto(ins[t % d], h)
-                if t % d == d - 1:
-                    np.dot(ins_rows, w_past, out=prod)
-                    np.copyto(dest[(t + 1) % S // d], prod_frames)
-            np.tanh(z, out=z)
-            np.add(zb, s.ones_ch, out=zb)
-            np.multiply(za, zb, out=g)
+                _copyto(past[(t + d) % S], s.p_past)
+            elif t % d == d - 1:
+                ins_rows, w_past, prod, prod_frames, dest = defer
+                _dot(ins_rows, w_past, prod)
+                _copyto(dest[(t + 1) % S // d], prod_frames)
+            _tanh(z, z)
+            _add(zb, ones_ch, zb)
+            _mul(za, zb, g)
             if res_w is not None:  # the last residual output feeds nothing
-                np.dot(g, res_w, out=r)
-                h += r
-        s.skip_product(s.gates, self.skip_w, out=s.m)
-        np.maximum(s.m, s.zeros_m, out=s.m)
+                _dot(g, res_w, r)
+                nxt = inputs[t % n_in]
+                _add(h, r, nxt)
+                h = nxt
+        s.skip_product(s.gates, self.skip_w, s.m)
+        _max(s.m, s.zeros_m, s.m)
         self._lstm_layers(s)
         s.t = t + 1
         return self._head(s.head_in)
