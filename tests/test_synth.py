@@ -321,3 +321,30 @@ def test_smooth_noise_is_unit_variance_and_order_two_is_smoother():
     assert acc[2] < 0.25 * acc[1], acc
     with pytest.raises(InputError, match="order"):
         synth.SmoothNoise([np.random.default_rng(0)], 4, 0.9, 3)
+
+
+def test_smooth_noise_chunks_equal_the_frame_by_frame_filter():
+    """The chunked filter (products with the impulse responses) gives what the recurrence gives one
+    frame at a time on the same white draws, across chunk boundaries, for both orders."""
+    rho, dim, n = 0.9, 5, 3 * synth.WHITE_CHUNK + 7
+    for order in (1, 2):
+        noise = synth.SmoothNoise([np.random.default_rng([7, k]) for k in range(3)], dim, rho, order)
+        got = np.stack([noise.next() for _ in range(n)])             # (n, 3, dim)
+        rngs = [np.random.default_rng([7, k]) for k in range(3)]
+        w = np.stack([r.standard_normal((n + 200, dim)) for r in rngs], axis=1)   # the same streams
+        b = np.sqrt(1 - rho ** 2)
+        burn = int(np.ceil(4.0 / (1.0 - rho))) if order == 2 else 0
+        s1 = w[0] / b if order == 2 else w[0].copy()
+        s2 = s1 / b
+        want = []
+        for i in range(1, burn + n + 1):
+            if order == 1:
+                s1 = rho * s1 + b * w[i]
+                want.append(s1.copy())
+            else:
+                s1 = rho * s1 + w[i]
+                s2 = rho * s2 + s1
+                want.append(np.sqrt((1 - rho ** 2) ** 3 / (1 + rho ** 2)) * s2)
+        want = np.stack(want[burn:])
+        assert got.dtype == np.float32 and got.shape == want.shape
+        assert np.abs(got - want).max() < 1e-5, (order, np.abs(got - want).max())

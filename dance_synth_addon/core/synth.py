@@ -151,7 +151,7 @@ def requested_line(model, style, melody, n_frames, source="curve"):
 
 NOISE_CORRELATION = 0.9   # pole of the sampling-noise filter (see SmoothNoise)
 NOISE_ORDER = 2           # 1: AR(1) noise; 2: two AR(1) stages in cascade (smoother second differences)
-WHITE_CHUNK = 64          # frames of white draws taken from each take's generator at once
+WHITE_CHUNK = 32          # frames of noise drawn and filtered at once (the filter costs ~N^2 per chunk)
 
 
 class SmoothNoise:
@@ -162,6 +162,9 @@ class SmoothNoise:
     sqrt((1 - rho^2)^3 / (1 + rho^2)) (the stationary variance of the double pole is
     (1 + rho^2) / (1 - rho^2)^3): still N(0, 1) per frame, but its frame-to-frame acceleration is
     far smaller, which is what makes joints jitter. Starts stationary after a burn-in.
+
+    The filter runs WHITE_CHUNK frames at a time, in float64, as products with the filter's impulse
+    responses over the chunk (_chunk_filters): two numpy calls per chunk instead of five per frame.
     """
 
     def __init__(self, rngs, dim, rho, order):
@@ -169,40 +172,63 @@ class SmoothNoise:
             raise InputError(f"noise_correlation must be in [0, 1), got {rho}")
         if order not in (1, 2):
             raise InputError(f"noise order must be 1 or 2, got {order}")
-        self.rngs, self.dim, self.rho, self.order = rngs, dim, np.float32(rho), order
-        self._buf, self._row = np.zeros((len(rngs), 0, dim), np.float32), 0
-        self.b = np.float32(np.sqrt(1.0 - rho ** 2))
-        self.s1 = self._white().copy()
-        if order == 2:
-            self.scale = np.float32(np.sqrt((1.0 - rho ** 2) ** 3 / (1.0 + rho ** 2)))
-            self.s1 = self.s1 / self.b               # stationary variance of the first stage
-            self.s2 = self.s1 / self.b
-            for _ in range(int(np.ceil(4.0 / max(1e-3, 1.0 - rho)))):
-                self.next()
+        self.rngs, self.dim, self.rho, self.order = rngs, dim, float(rho), order
+        self.b = np.sqrt(1.0 - rho ** 2)
+        self.scale = np.sqrt((1.0 - rho ** 2) ** 3 / (1.0 + rho ** 2)) if order == 2 else 1.0
+        self.A, self.a = _chunk_filters(self.rho, order, WHITE_CHUNK)
+        K = len(rngs)
+        # the filter's state after the last frame handed out: s1 (and s2), (K, dim) float64
+        w0 = self._white(1)[0]
+        self.s = [w0] if order == 1 else [w0 / self.b, w0 / self.b ** 2]   # stationary variances
+        self._out, self._row = np.zeros((0, K, dim), np.float32), 0
+        for _ in range(int(np.ceil(4.0 / max(1e-3, 1.0 - rho))) if order == 2 else 0):
+            self.next()
 
-    def _white(self):
-        """Next white draws (K, dim). Drawn WHITE_CHUNK frames ahead per take: the same numbers as
-        one draw per frame (a Generator's stream does not depend on how it is split), fewer calls."""
-        if self._row >= self._buf.shape[1]:
-            self._buf = np.stack([r.standard_normal((WHITE_CHUNK, self.dim)) for r in self.rngs]).astype(np.float32)
-            self._row = 0
-        self._row += 1
-        return self._buf[:, self._row - 1]
+    def _white(self, n):
+        """The next n frames of white draws (n, K, dim) float64: one draw per take, the same numbers
+        as n draws of one frame (a Generator's stream does not depend on how it is split)."""
+        return np.stack([r.standard_normal((n, self.dim)) for r in self.rngs], axis=1)
 
-    def current(self):
-        """A new array: the state itself is updated in place by next()."""
-        return self.s1.copy() if self.order == 1 else self.scale * self.s2
+    def _refill(self):
+        N, K, dim = WHITE_CHUNK, len(self.rngs), self.dim
+        w = self._white(N).reshape(N, K * dim)
+        if self.order == 1:
+            w *= self.b
+        # every stage's output over the chunk from the white draws and the state it starts in
+        start = np.concatenate([st.reshape(1, K * dim) for st in self.s], axis=0)   # (order, K dim)
+        out = self.A[-1] @ w + self.a[-1] @ start
+        if self.order == 2:
+            self.s = [(self.A[0][-1] @ w + self.a[0][-1] @ start).reshape(K, dim), out[-1].reshape(K, dim)]
+        else:
+            self.s = [out[-1].reshape(K, dim)]
+        self._out = (out * self.scale).astype(np.float32).reshape(N, K, dim)
+        self._row = 0
 
     def next(self):
-        s1 = self.s1
-        s1 *= self.rho                      # in place: one call per operation, same arithmetic
-        if self.order == 1:
-            s1 += self.b * self._white()
-        else:
-            s1 += self._white()
-            self.s2 *= self.rho
-            self.s2 += s1
-        return self.current()
+        """The next frame's draws (K, dim) float32: a row of the current chunk, handed out once (the
+        caller may scale it in place); a new chunk is a new array, so earlier rows stay as they were."""
+        if self._row >= self._out.shape[0]:
+            self._refill()
+        self._row += 1
+        return self._out[self._row - 1]
+
+
+def _chunk_filters(rho, order, n):
+    """The filter of SmoothNoise over n frames as matrices: stage k's outputs (n, K dim) =
+    A[k] @ white (n, K dim) + a[k] @ state (order, K dim), state = the stages' values before the chunk.
+    Stage 1: s1_t = rho^(t+1) s1 + sum_j<=t rho^(t-j) w_j; stage 2 (s2 = rho s2 + s1):
+    s2_t = rho^(t+1) s2 + (t+1) rho^(t+1) s1 + sum_j<=t (t-j+1) rho^(t-j) w_j."""
+    t = np.arange(n)
+    lag = t[:, None] - t[None, :]
+    low = lag >= 0
+    pw = np.where(low, rho ** np.maximum(lag, 0), 0.0)
+    decay = rho ** (t + 1.0)
+    A = [pw]
+    a = [decay[:, None] * np.eye(1, order, 0)]
+    if order == 2:
+        A.append(np.where(low, (lag + 1.0) * pw, 0.0))
+        a.append(np.stack([(t + 1.0) * decay, decay], axis=1))
+    return A, a
 
 
 CONTROL_GAIN = 8.0        # feedback gain of the melody control (see ControlLoop); 0 = open loop
@@ -304,9 +330,24 @@ class ControlLoop:
         if not np.isfinite(noise_follow) or noise_follow < 0:
             raise InputError(f"noise follow must be >= 0, got {noise_follow}")
         self.noise_k = self.gain * noise_follow / max(float(model.melody_stats[style]["std"]), 1e-6)
-        self.level = None
-        self.integral = 0.0
+        self.target_rows = np.asarray(target, np.float32)[:, None]   # frame t's (1,) row broadcasts over takes
+        self.level = None          # per batch (K,), made at the first frame, then updated in place
+        self.integral = None
         self.noise_gain = None
+
+    def _start(self, inst):
+        """The first frame's buffers for a batch of len(inst) takes (the loop does not know K before)."""
+        K = len(inst)
+        self.level = inst.astype(np.float32)
+        self.integral = np.zeros(K, np.float32)
+        self.noise_gain = np.ones((K, 1), np.float32)
+        self._gain_flat = self.noise_gain[:, 0]
+        self._err, self._zero_err, self._d, self._fb = (np.zeros(K, np.float32) for _ in range(4))
+        self._fb_col = self._fb[:, None]
+        # float32 constants as (K,) arrays: a ufunc takes them faster than scalars (0.25 us a call)
+        self._k = [np.full(K, v, np.float32) for v in (self.alpha, self.leak, self.integral_k, self.noise_k)
+                   + NOISE_RANGE]
+        self._terms = np.zeros((K, len(self.w_feedback)), np.float32)
 
     def open_loop(self):
         """(T, P) the requested trend in the model's units: the part of the melody inputs known in
@@ -316,29 +357,50 @@ class ControlLoop:
     def _error(self, t, prev_frame):
         """The feedback (K,) at frame t: requested minus own level (0 in the seed frames) plus INTEGRAL
         times its leaky integral; updates the level from prev_frame (K, D), the last normalised
-        frame, and sets noise_gain (K, 1) from the error alone."""
+        frame, and sets noise_gain (K, 1) from the error alone. Both are buffers updated in place
+        (about 14 numpy calls a frame, each under a microsecond on K values)."""
         inst = _melody_speed(self, prev_frame)
-        self.level = inst if self.level is None else self.level + self.alpha * (inst - self.level)
-        error = self.target[t] - self.level if t >= self.start else np.zeros_like(self.level)
-        gain = np.minimum(np.maximum(np.exp(self.noise_k * error), NOISE_RANGE[0]), NOISE_RANGE[1])
-        self.noise_gain = gain.astype(np.float32)[:, None]
-        self.integral = self.integral * self.leak + error
-        return error + self.integral_k * self.integral
+        if self.level is None or len(self.level) != len(inst):
+            self._start(inst)
+            level, fb, integral, g = self.level, self._fb, self.integral, self._gain_flat
+        else:                                   # level += alpha (inst - level), in place
+            level, d, fb, integral, g = self.level, self._d, self._fb, self.integral, self._gain_flat
+            alpha = self._k[0]
+            np.subtract(inst, level, d)
+            np.multiply(d, alpha, d)
+            np.add(level, d, level)
+        if t >= self.start:
+            error = self._err
+            np.subtract(self.target_rows[t], level, error)
+        else:
+            error = self._zero_err
+        _, leak, integral_k, noise_k, lo, hi = self._k
+        np.multiply(error, noise_k, g)          # noise_gain = exp(noise_k error), bounded
+        np.exp(g, g)
+        np.maximum(g, lo, g)
+        np.minimum(g, hi, g)
+        np.multiply(integral, leak, integral)   # integral = leak integral + error
+        np.add(integral, error, integral)
+        np.multiply(integral, integral_k, fb)
+        np.add(fb, error, fb)
+        return fb
 
     def signal(self, t, prev_frame):
         """The melody inputs (K, P) of the control for frame t, in the model's units; prev_frame (K, D)
         is the last normalised frame (seed or sampled), whose joint speeds update the level.
         Also sets noise_gain (K, 1), the factor on the sampling spread of frame t."""
-        error = self._error(t, prev_frame)
+        error = self._error(t, prev_frame).astype(np.float64)
         return ((self.trend[t][None] + self.gain * error[:, None]) / self.scale).astype(np.float32)
 
     def add(self, cond_t, t, prev_frame):
         """cond_t, the conditioning terms of frame t (net.cond_terms) with open_loop() already in
         their melody inputs, plus the feedback: the same terms as signal() would give, two calls
-        instead of a matrix product."""
-        fb = self._error(t, prev_frame).astype(np.float32)[:, None] * self.w_feedback
-        fb += cond_t
-        return fb
+        instead of a matrix product. The result is this loop's buffer, overwritten next frame."""
+        self._error(t, prev_frame)
+        terms = self._terms
+        np.multiply(self._fb_col, self.w_feedback, terms)
+        np.add(terms, cond_t, terms)
+        return terms
 
 
 def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
@@ -412,34 +474,38 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
     onehot = np.zeros(len(model.styles))
     onehot[si] = 1.0
     P = model.cfg["control_points"]
-    cond_all = np.concatenate([loop.open_loop() if loop is not None else np.zeros((T, P)), np.full((T, 1), on),
-                               np.broadcast_to(onehot, (T, len(onehot)))], axis=1).astype(np.float32)
     net = model.net
+    # the control flag and style are the same every frame: their terms are one row; the requested
+    # trend (melody only) adds its rows' terms per chunk of frames
+    static_terms = net.cond_terms(np.concatenate([np.zeros(P), [on], onehot]).astype(np.float32))[None]
+    trend = loop.open_loop().astype(np.float32) if loop is not None else None
+    w_trend = net.cond_rows(slice(0, P))
     state = net.init_state(K)
     Dc = model.D - 2
     cts = None
     noise = SmoothNoise(rngs, Dc, noise_correlation, NOISE_ORDER if noise_order is None else noise_order)
+    zero_logits = np.zeros((K, 2), np.float32)
     for t in range(1, T):
-        if (t - 1) % COND_CHUNK == 0:
-            chunk = cond_all[t:t + COND_CHUNK][None]
-            cts = net.cond_terms(chunk)[0]
-            base = t
-        cond_t = cts[t - base][None]            # (1, N): broadcasts over the takes
         if loop is not None:
-            cond_t = loop.add(cond_t, t, X[:, t - 1])
-        elif t % GUARD_EVERY == 0:
-            guard.update(t, X[:, t - 1])
+            if (t - 1) % COND_CHUNK == 0:   # (frames, 1, N): a frame's row broadcasts over the takes
+                cts = (trend[t:t + COND_CHUNK] @ w_trend + static_terms)[:, None]
+                base = t
+            cond_t = loop.add(cts[t - base], t, X[:, t - 1])
+        else:
+            cond_t = static_terms
+            if t % GUARD_EVERY == 0:
+                guard.update(t, X[:, t - 1])
         mu, ls, lg = net.step(state, X[:, t - 1], cond_t)
         if t >= S:
             eps = noise.next()
             eps *= loop.noise_gain if loop is not None else guard.noise_gain
             frame = X[:, t, :Dc]                # mu + temperature * sigma * eps, in place
-            np.exp(ls, out=frame)
+            np.exp(ls, frame)
             if temperature != 1.0:
                 frame *= temperature
-            frame *= eps
-            frame += mu
-            X[:, t, Dc:] = lg > 0
+            np.multiply(frame, eps, frame)
+            np.add(frame, mu, frame)
+            np.greater(lg, zero_logits, X[:, t, Dc:])  # contacts 0/1
         if t % 64 == 0:
             yield t / T  # a generator: the modal operator steps it and can stop it
     feats = X.astype(np.float64) * model.std + model.mean
