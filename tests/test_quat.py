@@ -99,3 +99,10 @@ def test_continuity_is_the_frame_by_frame_rule():
     z = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, -0.6, 0.8, 0], [0, 0.6, -0.8, 0]])
     np.testing.assert_array_equal(quat.continuity(z), _continuity_frame_by_frame(z))
     assert quat.continuity(q[:1]).shape == (1, 3, 4)
+
+
+def test_cross_is_numpys_cross_bit_for_bit():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(50, 7, 3)), rng.normal(size=(50, 7, 3))
+    assert np.array_equal(quat.cross(a, b), np.cross(a, b))
+    assert np.array_equal(quat.cross(a[:, 0], np.array([1.0, -2.0, 0.5])), np.cross(a[:, 0], [1.0, -2.0, 0.5]))

@@ -32,12 +32,12 @@ def two_bone_ik(a, b, c, t, a_gr, b_gr, a_lr, b_lr, hinge=None, eps=1e-4):
     ac_at_0 = angle(c - a, t - a)
     ac_ab_1 = np.arccos(np.clip((lcb ** 2 - lab ** 2 - lat ** 2) / (-2 * lab * lat), -1.0, 1.0))
     ba_bc_1 = np.arccos(np.clip((lat ** 2 - lab ** 2 - lcb ** 2) / (-2 * lab * lcb), -1.0, 1.0))
-    axis0 = np.cross(c - a, b - a)
+    axis0 = quat.cross(c - a, b - a)
     if hinge is not None:  # straight limb: the bend plane is undefined, use the joint's hinge
         w = np.clip(np.linalg.norm(axis0, axis=-1, keepdims=True) / (1e-2 * lab[:, None] * lcb[:, None]), 0, 1)
         axis0 = w * n(axis0) + (1 - w) * n(hinge)
     axis0 = n(axis0)
-    axis1 = np.cross(c - a, t - a)
+    axis1 = quat.cross(c - a, t - a)
     # already on target: any axis works, the angle is zero
     axis1 = np.where(np.linalg.norm(axis1, axis=-1, keepdims=True) < 1e-9, axis0, n(axis1))
     r0 = quat.from_axis_angle(quat.rotate(quat.inv(a_gr), axis0), ac_ab_1 - ac_ab_0)

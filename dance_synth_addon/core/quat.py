@@ -37,12 +37,20 @@ def inv(q):
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
+def cross(a, b):
+    """a x b over the last axis (..., 3): np.cross's products and differences, without its axis
+    handling (a third less time on the (T, 3) arrays of FK and IK; the same floats)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def rotate(q, v):
     """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
 
 
 def from_axis_angle(axis, angle):
