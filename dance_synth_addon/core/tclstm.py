@@ -31,7 +31,7 @@ import numpy as np
 
 # the step's ufuncs, bound once and given their output positionally (60 ns less per call than
 # np.<name>(..., out=...), ~110 calls a step)
-_dot, _add, _mul, _tanh, _max, _copyto = np.dot, np.add, np.multiply, np.tanh, np.maximum, np.copyto
+_dot, _add, _mul, _tanh, _max, _min, _copyto = np.dot, np.add, np.multiply, np.tanh, np.maximum, np.minimum, np.copyto
 
 
 class _Conv:
@@ -188,7 +188,7 @@ class TCLSTM:
         return self.cond_w[rows]
 
     def _head(self, zh):
-        """zh = [1, 2 * the last LSTM output]."""
+        """zh = [1, 2 * the last LSTM output] (..., 1 + H); step() inlines this for one frame."""
         out = zh @ self.head_w
         Dc = self.Dc
         ls = out[..., Dc:2 * Dc]
@@ -293,6 +293,7 @@ class TCLSTM:
         s.ones_ch = np.ones((B, ch), np.float32)
         s.ones_3h = np.ones((B, 3 * H), np.float32)
         s.halves_h = np.full((B, H), 0.5, np.float32)
+        s.ls_min, s.ls_max = (np.full((B, self.Dc), v, np.float32) for v in (self.ls_min, self.ls_max))
         # m and the gates are slices of rows: contiguous for one take only, which np.dot's out requires
         s.skip_product = np.dot if s.m.flags.c_contiguous else np.matmul
         s.gate_product = np.dot if s.gv[0][0].flags.c_contiguous else np.matmul
@@ -337,4 +338,9 @@ class TCLSTM:
         _max(s.m, s.zeros_m, s.m)
         self._lstm_layers(s)
         s.t = t + 1
-        return self._head(s.head_in)
+        out = _dot(s.head_in, self.head_w)      # a new array: what the caller keeps
+        Dc = self.Dc
+        ls = out[:, Dc:2 * Dc]
+        _max(ls, s.ls_min, ls)
+        _min(ls, s.ls_max, ls)
+        return out[:, :Dc], ls, out[:, 2 * Dc:]
