@@ -23,14 +23,17 @@ power-of-two scalings and the biases folded where that saves a call:
   control terms (and in the ring's zero history, which must not see them);
 - the skip, LSTM and head biases are weight rows read by a constant 1 in the input buffer;
 - all buffers and their views are made once per batch (init_state), so a step allocates little;
-- per-call overhead counts at ~110 calls a step: np.dot into a contiguous buffer costs 1.3 us less
-  than np.matmul (ufunc dispatch), and an operation with a same-shape constant array 0.5 us less
-  than with a Python scalar, so the step uses those (the state holds the constants).
+  each block writes its successor's input buffer (input + residual), so the residual stream is
+  never copied into the deferred blocks' rings;
+- per-call overhead counts at ~105 calls a step (41 us a step at tiny widths, where the products
+  cost nothing): np.dot into a contiguous buffer costs 1.3 us less than np.matmul (ufunc
+  dispatch), an operation with a same-shape constant array 0.25-0.5 us less than with a scalar,
+  and a positional output 60 ns less than out=, so the step uses those (the state holds the
+  constants).
 """
 import numpy as np
 
-# the step's ufuncs, bound once and given their output positionally (60 ns less per call than
-# np.<name>(..., out=...), ~110 calls a step)
+# the step's ufuncs, bound once and given their output positionally (see the module docstring)
 _dot, _add, _mul, _tanh, _max, _min, _copyto = np.dot, np.add, np.multiply, np.tanh, np.maximum, np.minimum, np.copyto
 
 
