@@ -240,20 +240,27 @@ INTEGRAL_TAU_S = 1.0      # ... of this time constant
 
 
 def _speed_index(model):
-    """(sp, mean, std): the melody joints' velocity dims (features.melody_speed_index) and their
-    normalisation, what _melody_speed reads."""
+    """(sp, mean, std, window): the melody joints' velocity dims (features.melody_speed_index) and
+    their normalisation; window = (columns, std, mean) over the velocity dims from the first melody
+    joint's to the last one's, std and mean 0 on the joints between that are not melody joints
+    (their speed reads 0): what _melody_speed reads, a slice instead of a gather."""
     sp = features.melody_speed_index(model.skel)
-    return sp, model.mean[sp], model.std[sp]
+    lo, hi = int(sp.min()), int(sp.max()) + 1          # whole joints: sp holds v0 + 3 j + (0, 1, 2)
+    w_std, w_mean = np.zeros(hi - lo, np.float32), np.zeros(hi - lo, np.float32)
+    w_std[sp.ravel() - lo] = model.std[sp.ravel()]
+    w_mean[sp.ravel() - lo] = model.mean[sp.ravel()]
+    return sp, model.mean[sp], model.std[sp], (slice(lo, hi), w_std, w_mean)
 
 
 def _melody_speed(loop, frame):
     """The melody joints' speeds summed (K,) from normalised feature frames (K, D); loop carries
-    sp, sp_mean, sp_std (features.melody_speed_index and the model's normalisation)."""
-    v = frame[:, loop.sp] * loop.sp_std
-    v += loop.sp_mean
+    sp_window (_speed_index)."""
+    cols, std, mean = loop.sp_window
+    v = frame[:, cols] * std
+    v += mean
     v *= v
-    return np.add.reduce(np.sqrt(np.add.reduce(v, axis=-1)), axis=-1)   # norms summed; the ufunc's
-    # reduce directly, without ndarray.sum's Python wrapper (2 us a call, twice per frame)
+    return np.add.reduce(np.sqrt(np.add.reduce(v.reshape(len(v), -1, 3), axis=-1)), axis=-1)   # norms
+    # summed; the ufunc's reduce directly, without ndarray.sum's Python wrapper (2 us a call)
 
 
 GUARD_FLOOR_STD = 1.0     # random mode: the level under which sampling widens, in style stds below the mean
@@ -275,7 +282,7 @@ class EnergyGuard:
     """
 
     def __init__(self, model, style, batch):
-        self.sp, self.sp_mean, self.sp_std = _speed_index(model)
+        self.sp, self.sp_mean, self.sp_std, self.sp_window = _speed_index(model)
         st = model.melody_stats[style]
         self.std = max(float(st["std"]), 1e-6)
         self.floor = float(st["mean"]) - GUARD_FLOOR_STD * self.std
@@ -323,7 +330,7 @@ class ControlLoop:
         w = model.net.cond_rows(slice(0, self.P))                           # melody rows of the 1x1 convs
         # the feedback is the same error on every trend point: its terms are error * this row
         self.w_feedback = ((self.gain / self.scale) * w.sum(axis=0, dtype=np.float64)).astype(np.float32)
-        self.sp, self.sp_mean, self.sp_std = _speed_index(model)            # (M, 3) vel dims
+        self.sp, self.sp_mean, self.sp_std, self.sp_window = _speed_index(model)            # (M, 3) vel dims
         self.alpha = 1.0 - np.exp(-1.0 / (LEVEL_TAU_S * model.fps))
         self.leak = float(np.exp(-1.0 / (INTEGRAL_TAU_S * model.fps)))
         self.integral_k = (INTEGRAL if integral is None else float(integral)) / model.fps
@@ -331,7 +338,7 @@ class ControlLoop:
             raise InputError(f"noise follow must be >= 0, got {noise_follow}")
         self.noise_k = self.gain * noise_follow / max(float(model.melody_stats[style]["std"]), 1e-6)
         self.target_rows = np.asarray(target, np.float32)[:, None]   # frame t's (1,) row broadcasts over takes
-        self.level = None          # per batch (K,), made at the first frame, then updated in place
+        self.level = None          # per batch (K,), made at the first frame, then updated in buffers
         self.integral = None
         self.noise_gain = None
 
@@ -342,7 +349,11 @@ class ControlLoop:
         self.integral = np.zeros(K, np.float32)
         self.noise_gain = np.ones((K, 1), np.float32)
         self._gain_flat = self.noise_gain[:, 0]
-        self._err, self._zero_err, self._d, self._fb = (np.zeros(K, np.float32) for _ in range(4))
+        # scratch: no operation below writes one of its inputs (numpy spends 0.4 us more on an
+        # in-place ufunc call over a single value, K = 1); level alternates between two buffers
+        self._level_alt = np.zeros(K, np.float32)
+        self._err, self._zero_err, self._d, self._d2, self._fb, self._f1, self._i1, self._g1, self._g2 = (
+            np.zeros(K, np.float32) for _ in range(9))
         self._fb_col = self._fb[:, None]
         # float32 constants as (K,) arrays: a ufunc takes them faster than scalars (0.25 us a call)
         self._k = [np.full(K, v, np.float32) for v in (self.alpha, self.leak, self.integral_k, self.noise_k)
@@ -362,27 +373,28 @@ class ControlLoop:
         inst = _melody_speed(self, prev_frame)
         if self.level is None or len(self.level) != len(inst):
             self._start(inst)
-            level, fb, integral, g = self.level, self._fb, self.integral, self._gain_flat
-        else:                                   # level += alpha (inst - level), in place
-            level, d, fb, integral, g = self.level, self._d, self._fb, self.integral, self._gain_flat
-            alpha = self._k[0]
-            np.subtract(inst, level, d)
-            np.multiply(d, alpha, d)
-            np.add(level, d, level)
+            level = self.level
+        else:                                   # level + alpha (inst - level), into the other buffer
+            old, level = self.level, self._level_alt
+            np.subtract(inst, old, self._d)
+            np.multiply(self._d, self._k[0], self._d2)
+            np.add(old, self._d2, level)
+            self.level, self._level_alt = level, old
         if t >= self.start:
             error = self._err
             np.subtract(self.target_rows[t], level, error)
         else:
             error = self._zero_err
         _, leak, integral_k, noise_k, lo, hi = self._k
-        np.multiply(error, noise_k, g)          # noise_gain = exp(noise_k error), bounded
-        np.exp(g, g)
-        np.maximum(g, lo, g)
-        np.minimum(g, hi, g)
-        np.multiply(integral, leak, integral)   # integral = leak integral + error
-        np.add(integral, error, integral)
-        np.multiply(integral, integral_k, fb)
-        np.add(fb, error, fb)
+        g1, g2, integral, i1, fb, f1 = self._g1, self._g2, self.integral, self._i1, self._fb, self._f1
+        np.multiply(error, noise_k, g1)         # noise_gain = exp(noise_k error), bounded
+        np.exp(g1, g2)
+        np.maximum(g2, lo, g1)
+        np.minimum(g1, hi, self._gain_flat)
+        np.multiply(integral, leak, i1)         # integral = leak integral + error
+        np.add(i1, error, integral)
+        np.multiply(integral, integral_k, f1)
+        np.add(f1, error, fb)
         return fb
 
     def signal(self, t, prev_frame):

@@ -34,7 +34,7 @@ power-of-two scalings and the biases folded where that saves a call:
 import numpy as np
 
 # the step's ufuncs, bound once and given their output positionally (see the module docstring)
-_dot, _add, _mul, _tanh, _max, _min, _copyto = np.dot, np.add, np.multiply, np.tanh, np.maximum, np.minimum, np.copyto
+_dot, _add, _mul, _tanh, _max, _min = np.dot, np.add, np.multiply, np.tanh, np.maximum, np.minimum
 
 
 class _Conv:
@@ -307,7 +307,8 @@ class TCLSTM:
         control terms (from cond_terms). Returns mu (B, Dc), log_sigma (B, Dc), contact logits (B, 2),
         new arrays."""
         t = s.t
-        x = np.asarray(x, np.float32)
+        if x.dtype != np.float32:
+            x = x.astype(np.float32)
         h1 = s.h1
         self.in1.step(s.in_rings[0], t, x, h1)
         _max(h1, s.zeros_h1, h1)
@@ -324,11 +325,11 @@ class TCLSTM:
             _dot(h, w, p)
             _add(z, p_now, z)
             if defer is None:
-                _copyto(past[(t + d) % S], s.p_past)
+                past[(t + d) % S][...] = s.p_past      # (item assignment: half of np.copyto's cost)
             elif t % d == d - 1:
                 ins_rows, w_past, prod, prod_frames, dest = defer
                 _dot(ins_rows, w_past, prod)
-                _copyto(dest[(t + 1) % S // d], prod_frames)
+                dest[(t + 1) % S // d][...] = prod_frames
             _tanh(z, z)
             _add(zb, ones_ch, zb)
             _mul(za, zb, g)
