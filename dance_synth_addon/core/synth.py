@@ -3,6 +3,7 @@
 Random dance (melody=None) and melody-controlled dance (a music, MIDI or drawn melody line) are
 one model with the control switched on or off. Output: one Motion per take.
 """
+import math
 import os
 from dataclasses import dataclass, field
 
@@ -15,7 +16,7 @@ from .tclstm import TCLSTM
 
 MAX_TAKES = 16
 MAX_SECONDS = 30 * 60          # 30 minutes; memory is O(frames x features) per take, model state O(1)
-COND_CHUNK = 512               # frames of control-conv terms computed at once (bounds memory)
+COND_CHUNK = 64                # frames of control-conv terms computed at once (640 KB: stays in L2)
 
 
 @dataclass
@@ -331,33 +332,25 @@ class ControlLoop:
         # the feedback is the same error on every trend point: its terms are error * this row
         self.w_feedback = ((self.gain / self.scale) * w.sum(axis=0, dtype=np.float64)).astype(np.float32)
         self.sp, self.sp_mean, self.sp_std, self.sp_window = _speed_index(model)            # (M, 3) vel dims
-        self.alpha = 1.0 - np.exp(-1.0 / (LEVEL_TAU_S * model.fps))
+        self.alpha = float(1.0 - np.exp(-1.0 / (LEVEL_TAU_S * model.fps)))
         self.leak = float(np.exp(-1.0 / (INTEGRAL_TAU_S * model.fps)))
         self.integral_k = (INTEGRAL if integral is None else float(integral)) / model.fps
         if not np.isfinite(noise_follow) or noise_follow < 0:
             raise InputError(f"noise follow must be >= 0, got {noise_follow}")
-        self.noise_k = self.gain * noise_follow / max(float(model.melody_stats[style]["std"]), 1e-6)
-        self.target_rows = np.asarray(target, np.float32)[:, None]   # frame t's (1,) row broadcasts over takes
-        self.level = None          # per batch (K,), made at the first frame, then updated in buffers
+        self.noise_k = float(self.gain * noise_follow / max(float(model.melody_stats[style]["std"]), 1e-6))
+        self._target = [float(v) for v in target]
+        self._gain_bounds = float(np.log(NOISE_RANGE[0])), float(np.log(NOISE_RANGE[1]))
+        self.level = None          # per take (Python floats), from the first frame on
         self.integral = None
         self.noise_gain = None
 
-    def _start(self, inst):
-        """The first frame's buffers for a batch of len(inst) takes (the loop does not know K before)."""
-        K = len(inst)
-        self.level = inst.astype(np.float32)
-        self.integral = np.zeros(K, np.float32)
+    def _start(self, K):
+        """The first frame's state and buffers for a batch of K takes (the loop does not know K before)."""
+        self.integral = [0.0] * K
         self.noise_gain = np.ones((K, 1), np.float32)
         self._gain_flat = self.noise_gain[:, 0]
-        # scratch: no operation below writes one of its inputs (numpy spends 0.4 us more on an
-        # in-place ufunc call over a single value, K = 1); level alternates between two buffers
-        self._level_alt = np.zeros(K, np.float32)
-        self._err, self._zero_err, self._d, self._d2, self._fb, self._f1, self._i1, self._g1, self._g2 = (
-            np.zeros(K, np.float32) for _ in range(9))
+        self._fb = np.zeros(K, np.float32)
         self._fb_col = self._fb[:, None]
-        # float32 constants as (K,) arrays: a ufunc takes them faster than scalars (0.25 us a call)
-        self._k = [np.full(K, v, np.float32) for v in (self.alpha, self.leak, self.integral_k, self.noise_k)
-                   + NOISE_RANGE]
         self._terms = np.zeros((K, len(self.w_feedback)), np.float32)
 
     def open_loop(self):
@@ -368,34 +361,30 @@ class ControlLoop:
     def _error(self, t, prev_frame):
         """The feedback (K,) at frame t: requested minus own level (0 in the seed frames) plus INTEGRAL
         times its leaky integral; updates the level from prev_frame (K, D), the last normalised
-        frame, and sets noise_gain (K, 1) from the error alone. Both are buffers updated in place
-        (about 14 numpy calls a frame, each under a microsecond on K values)."""
-        inst = _melody_speed(self, prev_frame)
-        if self.level is None or len(self.level) != len(inst):
-            self._start(inst)
-            level = self.level
-        else:                                   # level + alpha (inst - level), into the other buffer
-            old, level = self.level, self._level_alt
-            np.subtract(inst, old, self._d)
-            np.multiply(self._d, self._k[0], self._d2)
-            np.add(old, self._d2, level)
-            self.level, self._level_alt = level, old
-        if t >= self.start:
-            error = self._err
-            np.subtract(self.target_rows[t], level, error)
+        frame, and sets noise_gain (K, 1) from the error alone. Returns a buffer of the loop's.
+        The state is a few Python floats per take: on K values a numpy call costs 1-1.5 us while the
+        step streams the weights through the caches, a float operation tens of nanoseconds."""
+        inst = _melody_speed(self, prev_frame).tolist()
+        K = len(inst)
+        if self.level is None or len(self.level) != K:
+            self._start(K)
+            self.level = inst
         else:
-            error = self._zero_err
-        _, leak, integral_k, noise_k, lo, hi = self._k
-        g1, g2, integral, i1, fb, f1 = self._g1, self._g2, self.integral, self._i1, self._fb, self._f1
-        np.multiply(error, noise_k, g1)         # noise_gain = exp(noise_k error), bounded
-        np.exp(g1, g2)
-        np.maximum(g2, lo, g1)
-        np.minimum(g1, hi, self._gain_flat)
-        np.multiply(integral, leak, i1)         # integral = leak integral + error
-        np.add(i1, error, integral)
-        np.multiply(integral, integral_k, f1)
-        np.add(f1, error, fb)
-        return fb
+            a = self.alpha
+            self.level = [lv + a * (x - lv) for lv, x in zip(self.level, inst)]
+        req = self._target[t] if t >= self.start else None
+        lo, hi = self._gain_bounds
+        nk, leak, ik, integral = self.noise_k, self.leak, self.integral_k, self.integral
+        gains, fbs = [], []
+        for k, lv in enumerate(self.level):
+            e = 0.0 if req is None else req - lv
+            x = nk * e                          # noise_gain = exp(noise_k error), bounded (log-side: no overflow)
+            gains.append(math.exp(lo if x < lo else hi if x > hi else x))
+            integral[k] = integral[k] * leak + e
+            fbs.append(e + ik * integral[k])
+        self._gain_flat[:] = gains
+        self._fb[:] = fbs
+        return self._fb
 
     def signal(self, t, prev_frame):
         """The melody inputs (K, P) of the control for frame t, in the model's units; prev_frame (K, D)
@@ -517,7 +506,7 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
                 frame *= temperature
             np.multiply(frame, eps, frame)
             np.add(frame, mu, frame)
-            np.greater(lg, zero_logits, X[:, t, Dc:])  # contacts 0/1
+            np.heaviside(lg, zero_logits, X[:, t, Dc:])  # contacts: 1 where the logit > 0, else 0
         if t % 64 == 0:
             yield t / T  # a generator: the modal operator steps it and can stop it
     feats = X.astype(np.float64) * model.std + model.mean
