@@ -190,13 +190,15 @@ class TCLSTM:
         """The control-conv weights of input rows `rows` (a slice), for terms added per frame."""
         return self.cond_w[rows]
 
-    def _head(self, zh):
-        """zh = [1, 2 * the last LSTM output] (..., 1 + H); step() inlines this for one frame."""
-        out = zh @ self.head_w
+    def _head(self, zh, ls_min=None, ls_max=None):
+        """zh = [1, 2 * the last LSTM output] (..., 1 + H) -> mu, log_sigma, contact logits (views of
+        one new array). ls_min/ls_max: log sigma's bounds as arrays of its shape (the step's: no
+        scalar operands) or None for the config's scalars."""
+        out = _dot(zh, self.head_w)
         Dc = self.Dc
         ls = out[..., Dc:2 * Dc]
-        np.maximum(ls, self.ls_min, out=ls)
-        np.minimum(ls, self.ls_max, out=ls)
+        _max(ls, self.ls_min if ls_min is None else ls_min, ls)
+        _min(ls, self.ls_max if ls_max is None else ls_max, ls)
         return out[..., :Dc], ls, out[..., 2 * Dc:]
 
     def _lstm_layers(self, s):
@@ -342,9 +344,4 @@ class TCLSTM:
         _max(s.m, s.zeros_m, s.m)
         self._lstm_layers(s)
         s.t = t + 1
-        out = _dot(s.head_in, self.head_w)      # a new array: what the caller keeps
-        Dc = self.Dc
-        ls = out[:, Dc:2 * Dc]
-        _max(ls, s.ls_min, ls)
-        _min(ls, s.ls_max, ls)
-        return out[:, :Dc], ls, out[:, 2 * Dc:]
+        return self._head(s.head_in, s.ls_min, s.ls_max)
