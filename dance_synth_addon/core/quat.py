@@ -146,13 +146,13 @@ def between(u, v):
     """Shortest-arc rotation taking direction u to direction v, both (..., 3)."""
     u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), _EPS)
     v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), _EPS)
-    c = np.cross(u, v)
+    c = cross(u, v)
     w = 1.0 + np.sum(u * v, axis=-1, keepdims=True)
     # Opposite vectors: rotate pi about any axis perpendicular to u.
     opp = w[..., 0] < 1e-8
     if np.any(opp):
-        alt = np.cross(u, np.array([1.0, 0, 0]))
-        alt = np.where(np.linalg.norm(alt, axis=-1, keepdims=True) < 1e-6, np.cross(u, np.array([0, 1.0, 0])), alt)
+        alt = cross(u, np.array([1.0, 0, 0]))
+        alt = np.where(np.linalg.norm(alt, axis=-1, keepdims=True) < 1e-6, cross(u, np.array([0, 1.0, 0])), alt)
         c = np.where(opp[..., None], alt, c)
     return normalize(np.concatenate([w, c], axis=-1))
 

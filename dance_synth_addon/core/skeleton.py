@@ -189,13 +189,13 @@ def _frame(primary, hint):
     a = _unit(primary)
     b = hint - np.sum(hint * a, axis=-1, keepdims=True) * a
     b = _unit(b)
-    c = np.cross(a, b)
+    c = quat.cross(a, b)
     return np.stack([a, b, c], axis=-1)
 
 
 def _hinge_normal(upper, lower, fallback):
     """Bend-plane normal of a hinge (elbow, knee), falling back to `fallback` when the limb is straight."""
-    n = np.cross(_unit(upper), _unit(lower))
+    n = quat.cross(_unit(upper), _unit(lower))
     s = np.linalg.norm(n, axis=-1, keepdims=True)
     w = np.clip((s - 0.05) / 0.20, 0.0, 1.0)  # straight (<3 deg) -> fallback, bent (>14 deg) -> own normal
     return _unit(w * _unit(n) + (1.0 - w) * fallback)
