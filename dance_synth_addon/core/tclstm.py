@@ -268,7 +268,7 @@ class TCLSTM:
             cols = slice(b * 2 * ch, (b + 1) * 2 * ch)
             zb = s.acc[:, cols]
             res_w = self.res_w[b] if b < nb - 1 else None
-            nxt = (list(ins[b + 1]), len(ins[b + 1])) if b < nb - 1 else (None, 1)
+            nxt = (list(ins[b + 1]), len(ins[b + 1])) if b < nb - 1 else (None, 1)   # block b+1's input buffers
             common = (zb, zb[:, :ch], zb[:, ch:], s.gates[:, b * ch:(b + 1) * ch], res_w, d)
             if self.w_past[b] is None:   # both taps in one product, the past one into its slot
                 past = [s.R[k][:, cols] for k in range(S)]
@@ -323,7 +323,7 @@ class TCLSTM:
         h = inputs[t % n_in]
         self.in2.step(s.in_rings[1], t, h1, h)
         _max(h, s.zeros_ch, h)
-        for w, p, p_now, z, za, zb, g, res_w, d, defer, past, inputs, n_in in s.blocks:
+        for w, p, p_now, z, za, zb, g, res_w, d, defer, past, next_in, n_next in s.blocks:
             _dot(h, w, p)
             _add(z, p_now, z)
             if defer is None:
@@ -337,7 +337,7 @@ class TCLSTM:
             _mul(za, zb, g)
             if res_w is not None:  # the last residual output feeds nothing
                 _dot(g, res_w, r)
-                nxt = inputs[t % n_in]
+                nxt = next_in[t % n_next]
                 _add(h, r, nxt)
                 h = nxt
         s.skip_product(s.gates, self.skip_w, s.m)
