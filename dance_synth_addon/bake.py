@@ -186,7 +186,9 @@ def bake_motion(context, arm_obj, motion, start_frame=None, assign=True):
                                      "fps": fps, "model_fps": motion.fps, "start_frame": int(start),
                                      "frames": int(n), "armature": arm_obj.name, **motion.info})
     action["dance_contacts"] = contacts.astype(np.float64).ravel().tolist()
-    action.use_fake_user = False
+    # every take is kept in the file (the take list switches between them); without a fake user,
+    # the takes not assigned to the armature would be dropped on save
+    action.use_fake_user = True
     if assign:
         assign_action(arm_obj, action)
     return action

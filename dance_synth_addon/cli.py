@@ -9,8 +9,8 @@ import sys
 
 import bpy
 
-from .core import bvh, synth
-from .core.cli import add_generate_args, melody_from_args, melody_source_of_args, out_paths
+from .core import bvh, outputs, synth
+from .core.cli import add_generate_args, input_paths, melody_from_args, melody_source_of_args, out_paths
 from .core.errors import DanceSynthError
 
 ENGINES = {"workbench": "BLENDER_WORKBENCH", "eevee": "BLENDER_EEVEE", "cycles": "CYCLES"}
@@ -47,11 +47,16 @@ def run(argv, log=print):
         return 2
     try:
         scene = context.scene
+        video = bool(args.render) and args.render.lower().endswith((".mp4", ".mkv", ".mov"))
+        bvh_paths = out_paths(args.out, args.takes, args.take)
+        outs = [("--out", q) for q in bvh_paths] + [("--save", args.save)] + ([("--render", args.render)] if video else [])
+        outputs.check(outs, input_paths(args) + ([bpy.data.filepath] if bpy.data.filepath else []))
         if args.weights:
             synth.load_model(args.weights)
         use_melody = True
         if args.audio:
-            dance_scene.load_audio(context, os.path.abspath(args.audio))
+            dance_scene.load_audio(context, os.path.abspath(args.audio),
+                                   max_seconds=None if args.seconds is None else args.seconds + 1.0)
         elif args.midi:
             dance_scene.load_midi(context, os.path.abspath(args.midi))
         elif args.melody:  # the same CSV reading as the core command line
@@ -66,7 +71,7 @@ def run(argv, log=print):
             scene.frame_end = scene.frame_start + int(round(args.seconds * dance_scene.scene_fps(scene))) - 1
         elif not use_melody:
             scene.frame_end = scene.frame_start + int(round(20.0 * dance_scene.scene_fps(scene))) - 1
-        p = dance_scene.GenerateParams(style=args.style, seed=args.seed, takes=args.takes,
+        p = dance_scene.GenerateParams(style=args.style, seed=args.seed, takes=args.takes, take=args.take,
                                        temperature=args.temperature, control_gain=args.melody_follow,
                                        seconds=args.seconds or 0.0,
                                        foot_lock=not args.no_foot_lock, use_melody=use_melody,
@@ -85,14 +90,13 @@ def run(argv, log=print):
             log(f"retargeted onto {rig.name}: action {act.name}")
         if args.out:
             from . import bake
-            for a, path in zip(actions, out_paths(args.out, len(actions))):
+            for a, path in zip(actions, bvh_paths):
                 skel, rot, root, _, fps, _ = bake.read_motion(arm, a)
                 bvh.write(path, skel, rot, root, fps)
                 log(f"wrote {path}")
         if args.render:
             from . import render
             render.setup_stage(context, arm, (w, h), ENGINES[args.engine])
-            video = args.render.lower().endswith((".mp4", ".mkv", ".mov"))
             os.makedirs(os.path.dirname(os.path.abspath(args.render)) or ".", exist_ok=True)
             render.render(context, os.path.abspath(args.render), video=video)
             log(f"rendered {args.render}")

@@ -23,19 +23,32 @@ def _set_range(scene, seconds):
     scene.frame_end = scene.frame_start + max(1, int(round(seconds * scene_fps(scene)))) - 1
 
 
-def load_audio(context, path, add_strip=True):
-    """Decode `path`, then: sound strip at the start frame, frame range = song, melody curve keys."""
+SONG_KEY = "dance_synth_song"
+
+
+def song_strips(scene):
+    """The sound strips Load Audio made (the user's own strips are never touched)."""
+    se = scene.sequence_editor
+    return [st for st in (se.strips if se else []) if st.get(SONG_KEY)]
+
+
+def load_audio(context, path, add_strip=True, max_seconds=None):
+    """Decode `path` (its first max_seconds when given), then: the song's sound strip at the start
+    frame (replacing the strip of a song loaded before, so a render plays one song), frame range =
+    song, melody curve keys."""
     scene = context.scene
     path = bpy.path.abspath(path)
     model = synth.load_model()
-    y, sr = audio.load(path)                                     # raises AudioError
+    y, sr = audio.load(path, max_seconds=max_seconds)            # raises AudioError
     line = melody.rank_curve(melody.music_melody_line(y, sr, model.fps))   # as synthesis reads music
     seconds = len(y) / sr
     if add_strip:
         se = scene.sequence_editor or scene.sequence_editor_create()
+        for old in song_strips(scene):
+            se.strips.remove(old)
         name = os.path.basename(path)
         strip = se.strips.new_sound(name, path, channel=1, frame_start=scene.frame_start)
-        strip["dance_synth_song"] = True
+        strip[SONG_KEY] = True
     _set_range(scene, seconds)
     melody_curve.write_line(scene, line, line_fps=model.fps)
     scene.dance_synth.source = "AUDIO"
@@ -86,6 +99,13 @@ class GenerateParams:
     melody_source: str = None     # "music" (audio/MIDI: mapped by rank), "curve" (drawn: linearly);
     #                               None: from the scene's Source setting (melody_source_of)
     start_frame: int = None
+    take: int = None              # one take number (1-based) of the batch alone; None: takes 1..takes
+
+
+def settings_of(scene, p):
+    """GenerateParams -> synth.Settings (how the takes are sampled)."""
+    return synth.Settings.of(temperature=p.temperature, foot_lock=p.foot_lock, control_gain=p.control_gain,
+                             melody_source=p.melody_source or melody_source_of(scene.dance_synth))
 
 
 def melody_source_of(settings):
@@ -112,9 +132,8 @@ def generation_steps(context, p, armature=None, seed_motion=None):
     if p.use_melody:
         n = int(round(seconds * model.fps))
         line = melody_curve.sample(scene, n, model.fps, start)    # raises MelodyError on an empty curve
-    motions = yield from synth.generate_steps(p.style, seconds, p.seed, p.takes, p.temperature, line,
-                                              seed_motion, p.foot_lock, model, control_gain=p.control_gain,
-                                              melody_source=p.melody_source or melody_source_of(scene.dance_synth))
+    motions = yield from synth.generate_steps(p.style, seconds, p.seed, p.takes, take=p.take, melody=line,
+                                              seed_motion=seed_motion, model=model, settings=settings_of(scene, p))
     arm = armature if armature is not None and bake.skeleton_of(armature) is not None else None
     if arm is None:
         arm = bake.create_armature(context, model.skel, name="DanceRig")
@@ -158,13 +177,12 @@ def continue_take(context, arm_obj, p, extra_seconds):
     seed = synth.seed_from_motion(model, rot_m, root_m)
     total = extra_seconds + model.seed_frames / model.fps
     cont_start = start + int(round((len(rot) - 1) - (model.seed_frames - 1) / model.fps * fps))
-    q = GenerateParams(**{**p.__dict__, "takes": 1, "seconds": total, "start_frame": cont_start})
+    q = GenerateParams(**{**p.__dict__, "takes": 1, "take": None, "seconds": total, "start_frame": cont_start})
     line = None
     if p.use_melody:
         line = melody_curve.sample(context.scene, int(round(total * model.fps)), model.fps, cont_start)
-    m = synth.generate(q.style, total, q.seed, 1, q.temperature, line, seed, q.foot_lock, model,
-                       control_gain=q.control_gain,
-                       melody_source=q.melody_source or melody_source_of(context.scene.dance_synth))[0]
+    m = synth.generate(q.style, total, q.seed, 1, melody=line, seed_motion=seed, model=model,
+                       settings=settings_of(context.scene, q))[0]
     # place the continuation where the seed frames were: heading and position of the old take
     from .core import quat as Q
     h_old = Q.yaw(rot_m[-model.seed_frames, 0])

@@ -15,7 +15,8 @@ def _settings(context):
 
 
 def _params(s, use_melody=None):
-    return dance_scene.GenerateParams(style=s.style, seed=s.seed, takes=s.takes, temperature=s.temperature,
+    return dance_scene.GenerateParams(style=s.style, seed=s.seed, takes=s.takes, take=s.only_take or None,
+                                      temperature=s.temperature,
                                       control_gain=s.melody_follow, seconds=s.seconds, foot_lock=s.foot_lock,
                                       use_melody=(s.source != "NONE") if use_melody is None else use_melody,
                                       melody_source=dance_scene.melody_source_of(s))
@@ -76,9 +77,7 @@ class DANCE_SYNTH_OT_melody_reset(Guarded, bpy.types.Operator):
         if s.midi_path and (s.source == "MIDI" or not s.audio_path):
             dance_scene.load_midi(context, s.midi_path)         # sets Source back (mapped by rank)
         elif s.audio_path:
-            has_strip = any(st.get("dance_synth_song") for st in
-                            (context.scene.sequence_editor.strips if context.scene.sequence_editor else []))
-            dance_scene.load_audio(context, s.audio_path, add_strip=not has_strip)
+            dance_scene.load_audio(context, s.audio_path, add_strip=not dance_scene.song_strips(context.scene))
         else:
             raise InputError("no audio or MIDI file loaded")
 
@@ -203,10 +202,14 @@ class DANCE_SYNTH_OT_generate(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def _end(self, context):
+        """Timer, progress and status text away; safe to call twice."""
         wm = context.window_manager
-        wm.event_timer_remove(self.timer)
-        wm.progress_end()
-        context.workspace.status_text_set(None)
+        if getattr(self, "timer", None) is not None:
+            wm.event_timer_remove(self.timer)
+            self.timer = None
+            wm.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
 
     def modal(self, context, event):
         if event.type == "ESC":
@@ -226,10 +229,14 @@ class DANCE_SYNTH_OT_generate(bpy.types.Operator):
             self._end(context)
             self._finish(context, done.value)
             return {"FINISHED"}
-        except (DanceSynthError, Cancelled) as e:
+        except DanceSynthError as e:
             self._end(context)
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
+        except BaseException:    # any other failure: the timer and progress go too, then it propagates
+            self._end(context)
+            self.job.close()
+            raise
         return {"RUNNING_MODAL"}
 
 

@@ -59,6 +59,9 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
     style: EnumProperty(name="Style", items=style_items)
     seed: IntProperty(name="Seed", default=0, min=0)
     takes: IntProperty(name="Takes", default=1, min=1, max=16)
+    only_take: IntProperty(name="Only Take", default=0, min=0, max=16,
+                           description="0: generate takes 1..Takes; N: regenerate take N of this seed alone "
+                                       "(the same dance as take N of a batch)")
     temperature: FloatProperty(name="Temperature", default=1.0, min=0.0, max=3.0,
                                description="Sampling temperature: 0 follows the mean, higher is wilder")
     melody_follow: FloatProperty(name="Melody Follow", default=CONTROL_GAIN, min=0.0, max=16.0,

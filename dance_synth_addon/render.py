@@ -1,5 +1,7 @@
 """Render setup for headless clips: a floor, a sun, and a camera that follows the dancer along
 a smoothed root path; MP4 (H.264 + AAC with the song from the sequencer) or PNG frames."""
+import os
+
 import bpy
 import numpy as np
 
@@ -93,5 +95,17 @@ def render(context, out_path, video=True):
     else:
         r.image_settings.media_type = "IMAGE"
         r.image_settings.file_format = "PNG"
-    r.filepath = out_path
-    bpy.ops.render.render(animation=True)
+        r.filepath = out_path
+        bpy.ops.render.render(animation=True)
+        return
+    # a video is rendered beside its target and renamed into place: a failed render keeps the old file
+    folder, name = os.path.split(os.path.abspath(out_path))
+    tmp = os.path.join(folder, f".{name}.{os.getpid()}.tmp{os.path.splitext(name)[1]}")
+    r.filepath = tmp
+    try:
+        bpy.ops.render.render(animation=True)
+        os.replace(tmp, out_path)
+    finally:
+        r.filepath = out_path
+        if os.path.exists(tmp):
+            os.unlink(tmp)

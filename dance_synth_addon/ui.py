@@ -72,6 +72,7 @@ class DANCE_SYNTH_PT_dance(_DancePanel, bpy.types.Panel):
         col.prop(s, "style")
         col.prop(s, "seed")
         col.prop(s, "takes")
+        col.prop(s, "only_take")
         col.prop(s, "temperature")
         col.prop(s, "melody_follow")
         col.prop(s, "seconds")

@@ -40,7 +40,7 @@ def rewrite(src, dst, edit_meta=None, edit_tensors=None):
     (lambda m: m["melody_stats"]["waltz"].update(quantiles="fast"), None, "malformed meta"),
     (lambda m: m["config"].update(res_kernel=3), lambda t: [t.update({k: np.concatenate([v, v[:, :, :1]], 2)})
                                                             for k, v in list(t.items()) if k.endswith("dil.weight")],
-     "res_kernel 3"),
+     "res_kernel must be .* got 3"),
 ])
 def test_wrong_files_raise_clear_errors(tmp_path, tiny_weights_path, edit_meta, edit_tensors, msg):
     p = rewrite(tiny_weights_path, str(tmp_path / "bad.npz"), edit_meta, edit_tensors)

@@ -7,7 +7,7 @@ import io
 
 import numpy as np
 
-from . import quat
+from . import outputs, quat
 from .errors import BVHError
 
 _MAX_JOINTS = 1024
@@ -279,5 +279,5 @@ def write(path, skel, local_rot, root_pos, fps, order="ZXY"):
     rows = np.concatenate([root_pos, eul.reshape(F, -1)], axis=1)
     buf = io.StringIO()
     np.savetxt(buf, rows, fmt="%.6f")
-    with open(path, "w", encoding="utf-8") as f:
+    with outputs.atomic_write(path) as f:
         f.write("\n".join(out) + "\n" + buf.getvalue())

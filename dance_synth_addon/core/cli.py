@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 
-from . import audio, bvh, melody, midi, synth
+from . import audio, bvh, melody, midi, outputs as outs, synth, weights as wmod
 from .errors import DanceSynthError
 
 
@@ -22,8 +22,10 @@ def add_generate_args(p):
     src.add_argument("--melody", help="CSV of time_seconds,value rows (a drawn curve)")
     p.add_argument("--style", required=True)
     p.add_argument("--seconds", type=float, help="default: the song's length (random dance: 20)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="0 .. 2**63-1; a take is a function of the seed and its number")
     p.add_argument("--takes", type=int, default=1)
+    p.add_argument("--take", type=int, default=None,
+                   help="regenerate only this take number of a --takes batch (the same dance, alone)")
     p.add_argument("--temperature", type=float, default=1.0)
     p.add_argument("--melody-follow", type=float, default=None,
                    help=f"melody control feedback gain (default {synth.CONTROL_GAIN:g}; 0 = the paper's open-loop trend signal)")
@@ -32,9 +34,11 @@ def add_generate_args(p):
 
 
 def melody_from_args(args, fps):
-    """-> (relative melody line at fps or None, source length in seconds or None)."""
+    """-> (relative melody line at fps or None, source length in seconds or None). With --seconds,
+    only that much of the song is decoded."""
+    need = None if args.seconds is None else max(0.0, float(args.seconds)) + 1.0
     if args.audio:
-        y, sr = audio.load(args.audio)
+        y, sr = audio.load(args.audio, max_seconds=need)
         return melody.music_melody_line(y, sr, fps), len(y) / sr
     if args.midi:
         times, vel = midi.read_notes(args.midi)
@@ -43,8 +47,16 @@ def melody_from_args(args, fps):
     if args.melody:
         t, v = melody.read_melody_csv(args.melody)
         n = max(2, int(np.ceil(t.max() * fps)) + 1)
-        return melody.resample_curve(t, v, fps, n), n / fps
+        if need is not None:
+            n = min(n, max(2, int(np.ceil(need * fps))))
+        return melody.resample_curve(t, v, fps, n), max(2, int(np.ceil(t.max() * fps)) + 1) / fps
     return None, None
+
+
+def input_paths(args):
+    """Every file the command reads: no output may be one of them."""
+    return [p for p in (args.audio, args.midi, args.melody, getattr(args, "weights", None)) if p] + \
+        ([wmod.DEFAULT_PATH] if not getattr(args, "weights", None) else [])
 
 
 def melody_source_of_args(args):
@@ -59,17 +71,28 @@ def run_generate(args, log=print):
     if line is not None:
         n = int(round(seconds * model.fps))
         line = line[:n] if len(line) >= n else np.concatenate([line, np.full(n - len(line), line[-1])])
-    takes = synth.generate(args.style, seconds, seed=args.seed, takes=args.takes, temperature=args.temperature,
+    takes = synth.generate(args.style, seconds, seed=args.seed, takes=args.takes, take=args.take,
+                           temperature=args.temperature,
                            control_gain=args.melody_follow, melody=line, foot_lock=not args.no_foot_lock, model=model,
                            melody_source=melody_source_of_args(args))
     return model, takes
 
 
-def out_paths(out, n):
-    if n == 1:
+def out_paths(out, n, take=None):
+    """The BVH paths: take.bvh for one take, take_1.bvh ... take_n.bvh for n takes, and take_N.bvh
+    for take N regenerated alone (--take N), the name it has in its batch."""
+    if not out:
+        return []
+    if n == 1 and take is None:
         return [out]
     root, ext = os.path.splitext(out)
-    return [f"{root}_{k + 1}{ext or '.bvh'}" for k in range(n)]
+    numbers = [take] if take is not None else range(1, n + 1)
+    return [f"{root}_{k}{ext or '.bvh'}" for k in numbers]
+
+
+def check_outputs(args, outputs):
+    """Before any work: outputs [(what, path)] must not be inputs, clash, or be unwritable."""
+    outs.check(outputs, input_paths(args))
 
 
 def summary(takes):
@@ -94,16 +117,16 @@ def main(argv=None):
         if args.cmd == "styles":
             print("\n".join(synth.load_model(args.weights).styles))
             return 0
+        paths = out_paths(args.out, args.takes, args.take)
+        check_outputs(args, [("--out", p) for p in paths] + [("--json", args.json)])
         model, takes = run_generate(args)
-        paths = out_paths(args.out, len(takes))
         for m, p in zip(takes, paths):
-            os.makedirs(os.path.dirname(os.path.abspath(p)), exist_ok=True)
             bvh.write(p, m.skeleton, m.local_rot, m.root_pos, m.fps)
             r = m.info.get("melody_r")
             print(f"wrote {p}: {m.frames} frames at {m.fps:g} fps" + (f", melody r = {r:.2f}" if r is not None else ""))
         if args.json:
-            with open(args.json, "w") as f:
-                json.dump({"takes": summary(takes), "files": paths}, f, indent=1)
+            with outs.atomic_write(args.json) as f:
+                json.dump({"takes": summary(takes), "files": paths}, f, indent=1, allow_nan=False)
         return 0
     except DanceSynthError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -63,7 +63,12 @@ def check_curve(values, what="melody curve"):
         raise MelodyError(f"{what} is empty")
     if not np.all(np.isfinite(v)):
         raise MelodyError(f"{what} contains NaN or infinite values")
+    if np.abs(v).max() > MAX_ABS_VALUE:     # its range is mapped onto the style's: no overflow there
+        raise MelodyError(f"{what} has values beyond +-{MAX_ABS_VALUE:g}")
     return v
+
+
+MAX_ABS_VALUE = 1e12
 
 
 def fit_to_style(curve, stats):
@@ -219,6 +224,7 @@ def notes_melody_line(onsets_s, velocities, fps, n_frames=None):
 
 
 MAX_CSV_ROWS = 1_000_000
+MAX_CURVE_SECONDS = 3 * 3600   # as audio.MAX_SECONDS: the longest song a curve can stand for
 
 
 def read_melody_csv(path):
@@ -252,6 +258,9 @@ def read_melody_csv(path):
     v = check_curve(values, f"{path}: values")
     if np.any(t < 0):
         raise MelodyError(f"{path}: negative times")
+    if t.max() > MAX_CURVE_SECONDS:
+        raise MelodyError(f"{path}: a time of {t.max():.4g} s; melody curves may span up to "
+                          f"{MAX_CURVE_SECONDS // 3600} hours")
     return t, v
 
 

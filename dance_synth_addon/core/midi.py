@@ -7,6 +7,8 @@ import struct
 from .errors import MidiError
 
 _MAX_EVENTS = 2_000_000
+MAX_TEMPO_EVENTS = 100_000   # a real song has a few hundred at most (rubato: a few thousand)
+MAX_SECONDS = 3 * 3600       # as audio.MAX_SECONDS: the longest song read
 
 
 def read_notes(path):
@@ -83,6 +85,8 @@ def parse_notes(raw, name="<midi>"):
                 p += ln
                 if mtype == 0x51 and ln == 3:
                     tempos.append((tick, max(1, int.from_bytes(data, "big"))))
+                    if len(tempos) > MAX_TEMPO_EVENTS:
+                        raise MidiError(f"{name}: more than {MAX_TEMPO_EVENTS} tempo events")
                 elif mtype == 0x2F:
                     break
                 continue
@@ -108,19 +112,28 @@ def parse_notes(raw, name="<midi>"):
     tempos.sort(key=lambda e: e[0])  # stable: events at one tick keep file order
     notes.sort()
 
-    def tick_to_s(t_query):
-        if sec_per_tick_fixed is not None:
-            return t_query * sec_per_tick_fixed
-        s, last_tick, us = 0.0, 0, 500000
-        for tt, tempo in tempos:
-            if tt >= t_query:
-                break
+    times = _ticks_to_seconds([t for t, _ in notes], tempos, tpq, sec_per_tick_fixed)
+    if times[-1] > MAX_SECONDS:
+        raise MidiError(f"{name}: a note at {times[-1] / 3600:.1f} h; this reader accepts songs of up to "
+                        f"{MAX_SECONDS // 3600} hours")
+    return times, [v for _, v in notes]
+
+
+def _ticks_to_seconds(ticks, tempos, tpq, sec_per_tick_fixed):
+    """Sorted note ticks -> seconds through the tempo map (tempos sorted by tick; 120 BPM before the
+    first): one pass over both, O(notes + tempo events)."""
+    if sec_per_tick_fixed is not None:
+        return [t * sec_per_tick_fixed for t in ticks]
+    out, i = [], 0
+    s, last_tick, us = 0.0, 0, 500000
+    for t in ticks:
+        while i < len(tempos) and tempos[i][0] < t:   # tempo changes before this note
+            tt, tempo = tempos[i]
             s += (tt - last_tick) * us / 1e6 / tpq
             last_tick, us = tt, tempo
-        return s + (t_query - last_tick) * us / 1e6 / tpq
-
-    times = [tick_to_s(t) for t, _ in notes]
-    return times, [v for _, v in notes]
+            i += 1
+        out.append(s + (t - last_tick) * us / 1e6 / tpq)
+    return out
 
 
 def write_notes(path, notes, tpq=480, tempo_us=500000):

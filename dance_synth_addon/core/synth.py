@@ -5,12 +5,12 @@ one model with the control switched on or off. Output: one Motion per take.
 """
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import features, footlock, melody as melody_mod, weights as wmod
-from .errors import Cancelled, InputError
+from . import blas, features, footlock, melody as melody_mod, weights as wmod
+from .errors import Cancelled, InputError, WeightsError
 from .skeleton import Skeleton
 from .tclstm import TCLSTM
 
@@ -116,13 +116,13 @@ def _check_params(model, style, seconds, takes, temperature):
     if not np.isfinite(seconds) or seconds <= 0:
         raise InputError(f"seconds must be positive, got {seconds}")
     if seconds > MAX_SECONDS:
-        raise InputError(f"at most {MAX_SECONDS // 60} minutes per generation, got {seconds / 60:.1f}; "
+        raise InputError(f"at most {MAX_SECONDS} s ({MAX_SECONDS // 60} minutes) per generation, got {seconds:g} s; "
                          "generate in parts with Continue")
     min_s = (model.seed_frames + 1) / model.fps
     if seconds < min_s:
         raise InputError(f"seconds must be at least {min_s:.2f} (the {model.seed_frames} seed frames + 1)")
     if not isinstance(takes, (int, np.integer)) or not 1 <= takes <= MAX_TAKES:
-        raise InputError(f"takes must be an integer from 1 to {MAX_TAKES} (they run as one batch), got {takes!r}")
+        raise InputError(f"takes must be an integer from 1 to {MAX_TAKES} to a generation, got {takes!r}")
     if not np.isfinite(temperature) or not 0.0 <= temperature <= 3.0:
         raise InputError(f"temperature must be between 0 and 3, got {temperature}")
     return seconds
@@ -404,12 +404,58 @@ class ControlLoop:
         return terms
 
 
-def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
-             foot_lock=True, model=None, progress=None, cancel=None, noise_correlation=NOISE_CORRELATION,
-             control_gain=None, noise_order=None, noise_follow=None, melody_source="curve"):
-    """Make `takes` dances of `seconds` in `style` (see generate_steps); returns [Motion]."""
-    it = generate_steps(style, seconds, seed, takes, temperature, melody, seed_motion, foot_lock, model,
-                        noise_correlation, control_gain, noise_order, noise_follow, melody_source)
+@dataclass(frozen=True)
+class Settings:
+    """How a take is sampled; a take is a function of (weights, style, input, Settings, seed, take).
+
+    temperature: scale on the predicted sigma. foot_lock: pin feet in contact (footlock).
+    noise_correlation / noise_order: SmoothNoise's pole and order. control_gain: feedback of the
+    melody control (ControlLoop; 0 = the paper's open-loop trend). noise_follow: how much the
+    melody error widens or narrows the sampling (0 = the temperature throughout).
+    melody_source: "curve" (drawn: mapped linearly) or "music" (audio/MIDI: mapped by rank).
+    """
+    temperature: float = 1.0
+    foot_lock: bool = True
+    noise_correlation: float = NOISE_CORRELATION
+    noise_order: int = NOISE_ORDER
+    control_gain: float = CONTROL_GAIN
+    noise_follow: float = NOISE_FOLLOW
+    melody_source: str = "curve"
+
+    @classmethod
+    def of(cls, settings=None, **overrides):
+        """settings (or the defaults) with the overrides that are not None."""
+        base = settings or cls()
+        extra = set(overrides) - set(cls.__dataclass_fields__)
+        if extra:
+            raise TypeError(f"unknown settings: {', '.join(sorted(extra))}")
+        return replace(base, **{k: v for k, v in overrides.items() if v is not None})
+
+
+MAX_SEED = 2 ** 63 - 1
+
+
+def _check_seed(seed):
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) <= MAX_SEED:
+        raise InputError(f"seed must be an integer from 0 to 2**63 - 1, got {seed!r}")
+    return int(seed)
+
+
+def _take_numbers(takes, take):
+    """take None: all of 0 .. takes-1; else only take number `take` (1-based) of such a batch."""
+    if take is None:
+        return list(range(takes))
+    if isinstance(take, bool) or not isinstance(take, (int, np.integer)) or not 1 <= take <= MAX_TAKES:
+        raise InputError(f"take must be a take number from 1 to {MAX_TAKES}, got {take!r}")
+    return [int(take) - 1]
+
+
+def generate(style, seconds, seed=0, takes=1, *, take=None, melody=None, seed_motion=None, model=None,
+             progress=None, cancel=None, settings=None, **overrides):
+    """Make `takes` dances of `seconds` in `style` (see generate_steps); returns [Motion].
+    overrides: Settings fields (temperature=..., foot_lock=...), None meaning the default."""
+    it = generate_steps(style, seconds, seed, takes, take=take, melody=melody, seed_motion=seed_motion,
+                        model=model, settings=Settings.of(settings, **overrides))
     while True:
         try:
             frac = next(it)
@@ -424,68 +470,77 @@ def generate(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed
             progress(frac)
 
 
-def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None, seed_motion=None,
-                   foot_lock=True, model=None, noise_correlation=NOISE_CORRELATION, control_gain=None,
-                   noise_order=None, noise_follow=None, melody_source="curve"):
+def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, seed_motion=None, model=None,
+                   settings=None):
     """Generator form of generate(): yields progress fractions, returns [Motion] (StopIteration.value).
 
     melody: None (random dance) or a relative curve sampled at the model fps (music, MIDI or
-    drawn melody line), mapped onto the style's melody range as `melody_source` says ("curve":
-    linearly, "music": by distribution; see requested_line).
+    drawn melody line), mapped onto the style's melody range as settings.melody_source says
+    (see requested_line).
     seed_motion: None (seed clips from the training data, chosen by `seed`) or (seed_frames, D)
-    feature frames (see seed_from_motion). Same inputs + same seed -> same motion, bit for bit.
+    feature frames (see seed_from_motion).
+    take: None for takes 1..`takes`, or one take number: that take alone, the same dance as in
+    the batch. Each take has its own random stream (seed, take number) and runs alone (batch 1)
+    with one BLAS thread (core.blas), so its floats do not depend on the batch, on which other
+    takes ran, or on the thread count (tests/test_synth.py checks all three).
     Each frame is sampled from the predicted N(mu, (temperature * sigma)^2); the standard normal
     draws vary smoothly between frames (SmoothNoise: `noise_order` 1 or 2 poles at
     `noise_correlation`), marginally N(0, 1) as in the paper, but without the frame-to-frame jitter
     that independent draws put into the joints (measured: mean joint acceleration 3.6-5.5x the
     data's with order 1 at 0.95, 1.3-1.8x with order 2 at 0.9). Correlation 0 gives independent draws.
-    control_gain: feedback of the melody control (ControlLoop); None = CONTROL_GAIN.
-    noise_follow: how much the melody error widens or narrows the sampling (ControlLoop);
-    None = NOISE_FOLLOW, 0 = the user's temperature throughout.
     """
     model = model or load_model()
-    seconds = _check_params(model, style, seconds, takes, temperature)
-    fps = model.fps
-    T = int(round(seconds * fps))
-    S = model.seed_frames
-    si = model.style_index(style)
-    K = int(takes)
-    rngs = [np.random.default_rng([int(seed) & 0xFFFFFFFF, k]) for k in range(K)]
-    # seed frames
-    X = np.zeros((K, T, model.D), np.float32)
+    st = settings or Settings()
+    seconds = _check_params(model, style, seconds, takes, st.temperature)
+    seed = _check_seed(seed)
+    numbers = _take_numbers(takes, take)
+    T = int(round(seconds * model.fps))
     if seed_motion is not None:
         sm = np.asarray(seed_motion, np.float32)
-        if sm.shape != (S, model.D) or not np.all(np.isfinite(sm)):
-            raise InputError(f"seed motion must be finite ({S}, {model.D}) feature frames")
-        X[:, :S] = (sm - model.mean) / model.std
+        if sm.shape != (model.seed_frames, model.D) or not np.all(np.isfinite(sm)):
+            raise InputError(f"seed motion must be finite ({model.seed_frames}, {model.D}) feature frames")
+    elif model.seed_clips(style) is None:
+        raise InputError(f"the weights carry no seed clips for {style!r}; pass a seed motion")
+    target = requested_line(model, style, melody, T, st.melody_source) if melody is not None else None
+    out = []
+    with blas.pinned(1):
+        for i, k in enumerate(numbers):
+            X = yield from _sample_take(model, style, T, target, seed_motion, np.random.default_rng([seed, k]),
+                                        st, i, len(numbers))
+            out.append(_motion(model, style, seed, k, X, target, st))
+    return out
+
+
+def _sample_take(model, style, T, target, seed_motion, rng, st, i, n):
+    """One take's normalised feature frames (1, T, D), sampled frame by frame; yields progress
+    (i + t / T) / n. rng: the take's own stream (the seed clip, then the noise)."""
+    S = model.seed_frames
+    X = np.zeros((1, T, model.D), np.float32)
+    if seed_motion is not None:
+        X[:, :S] = (np.asarray(seed_motion, np.float32) - model.mean) / model.std
     else:
         clips = model.seed_clips(style)
-        if clips is None:
-            raise InputError(f"the weights carry no seed clips for {style!r}; pass a seed motion")
-        for k in range(K):
-            X[k, :S] = (clips[int(rngs[k].integers(len(clips)))] - model.mean) / model.std
+        X[:, :S] = (clips[int(rng.integers(len(clips)))] - model.mean) / model.std
     # control: the parts known in advance (requested trend, control flag, style) are precomputed;
     # the melody feedback is added per frame, closed-loop (see ControlLoop)
-    on = 1.0 if melody is not None else 0.0
-    target = requested_line(model, style, melody, T, melody_source) if melody is not None else None
-    loop = ControlLoop(model, target, CONTROL_GAIN if control_gain is None else control_gain, style,
-                       NOISE_FOLLOW if noise_follow is None else noise_follow) \
-        if target is not None else None
-    guard = EnergyGuard(model, style, K) if loop is None else None
+    loop = ControlLoop(model, target, st.control_gain, style, st.noise_follow) if target is not None else None
+    guard = EnergyGuard(model, style, 1) if loop is None else None
     onehot = np.zeros(len(model.styles))
-    onehot[si] = 1.0
+    onehot[model.style_index(style)] = 1.0
     P = model.cfg["control_points"]
     net = model.net
     # the control flag and style are the same every frame: their terms are one row; the requested
     # trend (melody only) adds its rows' terms per chunk of frames
+    on = 1.0 if loop is not None else 0.0
     static_terms = net.cond_terms(np.concatenate([np.zeros(P), [on], onehot]).astype(np.float32))[None]
     trend = loop.open_loop().astype(np.float32) if loop is not None else None
     w_trend = net.cond_rows(slice(0, P))
-    state = net.init_state(K)
+    state = net.init_state(1)
     Dc = model.D - 2
     cts = None
-    noise = SmoothNoise(rngs, Dc, noise_correlation, NOISE_ORDER if noise_order is None else noise_order)
-    zero_logits = np.zeros((K, 2), np.float32)
+    noise = SmoothNoise([rng], Dc, st.noise_correlation, st.noise_order)
+    zero_logits = np.zeros((1, 2), np.float32)
+    temperature = st.temperature
     for t in range(1, T):
         if loop is not None:
             if (t - 1) % COND_CHUNK == 0:   # (frames, 1, N): a frame's row broadcasts over the takes
@@ -508,17 +563,27 @@ def generate_steps(style, seconds, seed=0, takes=1, temperature=1.0, melody=None
             np.add(frame, mu, frame)
             np.heaviside(lg, zero_logits, X[:, t, Dc:])  # contacts: 1 where the logit > 0, else 0
         if t % 64 == 0:
-            yield t / T  # a generator: the modal operator steps it and can stop it
+            yield (i + t / T) / n  # a generator: the modal operator steps it and can stop it
+    return X[0]
+
+
+def _motion(model, style, seed, k, X, target, st):
+    """Normalised frames (T, D) of take k -> Motion (decoded, feet locked, melody line measured).
+    Non-finite frames (weights that blow up) are an error, never a file full of nan."""
+    bad = ~np.isfinite(X).all(axis=1)
+    if bad.any():
+        raise WeightsError(f"{model.path}: the model produced non-finite values from frame {int(np.argmax(bad))} "
+                           f"of take {k + 1}; these weights are not usable")
     feats = X.astype(np.float64) * model.std + model.mean
-    out = []
-    for k in range(K):
-        rot, root, contacts = features.decode(model.skel, feats[k])
-        contacts = (contacts > 0.5).astype(np.float64)
-        if foot_lock:
-            rot = footlock.lock_feet(model.skel, rot, root, contacts)
-        line = melody_mod.motion_melody_line(model.skel, rot, root, fps)
-        info = {}
-        if target is not None and np.std(target[S:]) > 1e-9 and np.std(line[S:]) > 1e-9:
-            info["melody_r"] = float(np.corrcoef(target[S:], line[S:])[0, 1])
-        out.append(Motion(model.skel, rot, root, contacts, fps, style, int(seed), k, line, target, info))
-    return out
+    rot, root, contacts = features.decode(model.skel, feats)
+    if not (np.isfinite(rot).all() and np.isfinite(root).all()):
+        raise WeightsError(f"{model.path}: the decoded take {k + 1} is not finite; these weights are not usable")
+    contacts = (contacts > 0.5).astype(np.float64)
+    if st.foot_lock:
+        rot = footlock.lock_feet(model.skel, rot, root, contacts)
+    line = melody_mod.motion_melody_line(model.skel, rot, root, model.fps)
+    info = {}
+    S = model.seed_frames
+    if target is not None and np.std(target[S:]) > 1e-9 and np.std(line[S:]) > 1e-9:
+        info["melody_r"] = float(np.corrcoef(target[S:], line[S:])[0, 1])
+    return Motion(model.skel, rot, root, contacts, model.fps, style, seed, k, line, target, info)

@@ -4,6 +4,7 @@ Any wrong version, missing key, bad shape or non-finite value raises WeightsErro
 """
 import json
 import os
+import tokenize
 import zipfile
 
 import numpy as np
@@ -16,7 +17,16 @@ FORMAT_VERSION = 1
 DEFAULT_PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "weights", "tclstm.npz")
 _META_KEYS = ("format_version", "config", "fps", "skeleton", "feature_layout", "norm_mean", "norm_std",
               "control_scale", "styles", "melody_stats", "data_summary")
-_MAX_BYTES = 200 * 1024 * 1024
+_MAX_BYTES = 200 * 1024 * 1024      # the file on disk (the bundled one: 12.4 MB)
+_MAX_UNPACKED = 512 * 1024 * 1024   # its members unpacked (bundled: 14.1 MB), checked before unpacking
+_MAX_MEMBERS = 4096
+# what a real weights file can hold: the runtime allocates by these (rings, buffers, frames), so a
+# file's claims are checked against them before any network is built
+_INT_LIMITS = {"channels": (1, 4096), "code": (1, 8192), "lstm_hidden": (1, 8192), "lstm_layers": (1, 8),
+               "control_points": (1, 64), "input_kernel": (1, 16), "res_kernel": (2, 2), "seed_frames": (1, 600)}
+_MAX_BLOCKS, _MAX_DILATION = 64, 4096
+_FPS_RANGE = (1.0, 240.0)
+_MAX_STYLES, _MAX_JOINTS = 64, 256
 
 
 def expected_shapes(cfg, D, n_styles):
@@ -40,6 +50,52 @@ def expected_shapes(cfg, D, n_styles):
     return s
 
 
+def _int_in(v, lo, hi):
+    return isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi
+
+
+def _number_in(v, lo, hi):
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and lo <= v <= hi
+
+
+def check_limits(meta, name="weights"):
+    """The meta fields the runtime sizes its buffers by, against what a real file can hold."""
+    cfg = meta["config"]
+    if not isinstance(cfg, dict):
+        raise WeightsError(f"{name}: config is not an object")
+    for key, (lo, hi) in _INT_LIMITS.items():
+        if not _int_in(cfg.get(key), lo, hi):
+            hint = "; this add-on's runtime supports 2" if key == "res_kernel" else ""
+            raise WeightsError(f"{name}: config {key} must be an integer from {lo} to {hi}, got {cfg.get(key)!r}{hint}")
+    dil = cfg.get("dilations")
+    if not isinstance(dil, (list, tuple)) or not 1 <= len(dil) <= _MAX_BLOCKS \
+            or not all(_int_in(d, 1, _MAX_DILATION) for d in dil):
+        raise WeightsError(f"{name}: config dilations must be 1 to {_MAX_BLOCKS} integers from 1 to "
+                           f"{_MAX_DILATION}, got {str(dil)[:80]}")
+    lo_s, hi_s = cfg.get("log_sigma_min"), cfg.get("log_sigma_max")
+    if not (_number_in(lo_s, -50, 50) and _number_in(hi_s, -50, 50) and lo_s < hi_s):
+        raise WeightsError(f"{name}: config log_sigma_min < log_sigma_max must be numbers in -50..50")
+    if not _number_in(meta["fps"], *_FPS_RANGE):
+        raise WeightsError(f"{name}: fps must be a number from {_FPS_RANGE[0]:g} to {_FPS_RANGE[1]:g}, "
+                           f"got {meta['fps']!r}")
+    if not _number_in(meta["control_scale"], 1e-9, 1e9):
+        raise WeightsError(f"{name}: control_scale must be a positive number, got {meta['control_scale']!r}")
+    styles = meta["styles"]
+    if not isinstance(styles, (list, tuple)) or not 1 <= len(styles) <= _MAX_STYLES \
+            or not all(isinstance(x, str) and 0 < len(x) <= 64 for x in styles) or len(set(styles)) != len(styles):
+        raise WeightsError(f"{name}: styles must be 1 to {_MAX_STYLES} distinct names")
+    names = meta["skeleton"].get("names") if isinstance(meta["skeleton"], dict) else None
+    if not isinstance(names, (list, tuple)) or not 2 <= len(names) <= _MAX_JOINTS:
+        raise WeightsError(f"{name}: the skeleton must have 2 to {_MAX_JOINTS} joints")
+    stats = meta["melody_stats"]
+    if not isinstance(stats, dict):
+        raise WeightsError(f"{name}: melody_stats is not an object")
+    for st in styles:
+        v = stats.get(st)
+        if not isinstance(v, dict) or not _number_in(v.get("mean"), -1e6, 1e6) or not _number_in(v.get("std"), 0, 1e6):
+            raise WeightsError(f"{name}: melody statistics of {st!r} need a finite mean and std")
+
+
 def validate(tensors, meta, name="weights"):
     for k in _META_KEYS:
         if k not in meta:
@@ -47,14 +103,13 @@ def validate(tensors, meta, name="weights"):
     if meta["format_version"] != FORMAT_VERSION:
         raise WeightsError(f"{name}: format version {meta['format_version']!r}, this add-on reads {FORMAT_VERSION}")
     cfg = meta["config"]
+    check_limits(meta, name)
     try:
         J = len(meta["skeleton"]["names"])
         D = layout(J)["size"]
         shapes = expected_shapes(cfg, D, len(meta["styles"]))
     except (KeyError, TypeError, ValueError) as e:
         raise WeightsError(f"{name}: meta is incomplete ({e!r})") from None
-    if cfg["res_kernel"] != 2:     # the streaming step keeps one past tap per dilated conv
-        raise WeightsError(f"{name}: res_kernel {cfg['res_kernel']!r}; this add-on's runtime supports 2")
     if meta["feature_layout"] != layout(J):
         raise WeightsError(f"{name}: feature layout differs from this add-on's")
     for key, shape in shapes.items():
@@ -95,6 +150,7 @@ def load(path=DEFAULT_PATH):
         raise WeightsError(f"{path}: no weights file here")
     if os.path.getsize(path) > _MAX_BYTES:
         raise WeightsError(f"{path}: larger than {_MAX_BYTES // 2**20} MB, not a dance_synth weights file")
+    check_archive(path)
     try:
         with np.load(path, allow_pickle=False) as z:
             if "meta" not in z.files:
@@ -117,6 +173,37 @@ def load(path=DEFAULT_PATH):
         raise WeightsError(f"{path}: malformed meta ({type(e).__name__}: {e})") from None
     tensors = {k: (v.astype(np.float32) if v.dtype.kind == "f" else v) for k, v in tensors.items()}
     return tensors, meta
+
+
+def check_archive(path):
+    """Refuse a zip whose members unpack past _MAX_UNPACKED (a zip bomb), or whose .npy headers
+    claim more data than their members hold, before numpy unpacks or allocates anything."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+            if len(infos) > _MAX_MEMBERS:
+                raise WeightsError(f"{path}: {len(infos)} members; a weights file has at most {_MAX_MEMBERS}")
+            unpacked = sum(i.file_size for i in infos)
+            if unpacked > _MAX_UNPACKED:
+                raise WeightsError(f"{path}: unpacks to {unpacked / 2**20:.0f} MB; a weights file unpacks to at "
+                                   f"most {_MAX_UNPACKED // 2**20} MB")
+            for info in infos:
+                with zf.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    read_header = {(1, 0): np.lib.format.read_array_header_1_0,
+                                   (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+                    if read_header is None:
+                        raise WeightsError(f"{path}: member {info.filename!r} is .npy version {version}")
+                    shape, _, dtype = read_header(f, max_header_size=10000)
+                    need = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+                    if dtype.hasobject or need > info.file_size:
+                        raise WeightsError(f"{path}: member {info.filename!r} claims {need} bytes of "
+                                           f"{dtype} in {info.file_size}")
+    except WeightsError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, RuntimeError, NotImplementedError, TypeError,
+            OverflowError, SyntaxError, tokenize.TokenError) as e:
+        raise WeightsError(f"{path}: unreadable weights file ({type(e).__name__}: {e})") from None
 
 
 def save(path, tensors, meta):
