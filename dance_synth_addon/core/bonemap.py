@@ -4,6 +4,7 @@ import json
 import os
 import re
 
+from . import outputs
 from .errors import InputError
 from .skeleton import JOINT_NAMES
 
@@ -30,13 +31,20 @@ def load_presets(folder=PRESET_DIR):
     return out
 
 
+MAX_MAP_BYTES = 1024 * 1024    # a map of a few hundred bones is a few KB
+
+
 def load_map_file(path):
     """A bone map JSON: {"name": str, "map": {dance joint: rig bone}} -> dict (validated)."""
     try:
+        if os.path.getsize(path) > MAX_MAP_BYTES:
+            raise InputError(f"{path}: larger than {MAX_MAP_BYTES // 1024} KB, not a bone map")
         with open(path, encoding="utf-8") as f:
             d = json.load(f)
     except (OSError, ValueError) as e:
         raise InputError(f"{path}: not a readable bone map ({e})") from None
+    except RecursionError:   # json nests by recursion: a deeply nested file is not a bone map
+        raise InputError(f"{path}: not a bone map (nested too deeply)") from None
     if not isinstance(d, dict) or not isinstance(d.get("map"), dict):
         raise InputError(f"{path}: a bone map needs a 'map' object of dance joint -> rig bone")
     bad = [k for k in d["map"] if k not in JOINT_NAMES]
@@ -58,7 +66,7 @@ def load_map_file(path):
 
 def save_map_file(path, name, mapping):
     try:
-        with open(path, "w", encoding="utf-8") as f:
+        with outputs.atomic_write(path) as f:
             json.dump({"name": name, "map": {k: v for k, v in mapping.items() if v}}, f, indent=1)
     except OSError as e:
         raise InputError(f"{path}: {e.strerror}") from None

@@ -232,7 +232,8 @@ def parse(text, name="<bvh>"):
 
 
 def write(path, skel, local_rot, root_pos, fps, order="ZXY"):
-    """Write a motion on `skel` to BVH: local_rot (F, J, 4), root_pos (F, 3) metres, Y-up."""
+    """Write a motion on `skel` to BVH: local_rot (F, J, 4), root_pos (F, 3) metres, Y-up.
+    Missing folders are made; the file lands whole (outputs.atomic_write)."""
     F, J = local_rot.shape[:2]
     children = {j: [] for j in range(J)}
     for j in range(1, J):
@@ -279,5 +280,5 @@ def write(path, skel, local_rot, root_pos, fps, order="ZXY"):
     rows = np.concatenate([root_pos, eul.reshape(F, -1)], axis=1)
     buf = io.StringIO()
     np.savetxt(buf, rows, fmt="%.6f")
-    with outputs.atomic_write(path) as f:
+    with outputs.atomic_write(path, makedirs=True) as f:
         f.write("\n".join(out) + "\n" + buf.getvalue())

@@ -125,7 +125,7 @@ def main(argv=None):
             r = m.info.get("melody_r")
             print(f"wrote {p}: {m.frames} frames at {m.fps:g} fps" + (f", melody r = {r:.2f}" if r is not None else ""))
         if args.json:
-            with outs.atomic_write(args.json) as f:
+            with outs.atomic_write(args.json, makedirs=True) as f:
                 json.dump({"takes": summary(takes), "files": paths}, f, indent=1, allow_nan=False)
         return 0
     except DanceSynthError as e:

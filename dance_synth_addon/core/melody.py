@@ -173,8 +173,8 @@ def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2
     if y.size == 0:
         raise MelodyError("audio has no samples")
     pad = n_fft // 2
-    yp = np.pad(y, (pad, pad), mode="constant")
-    n_frames = 1 + (yp.size - n_fft) // hop_length if yp.size >= n_fft else 0
+    n_padded = y.size + 2 * pad          # the centred signal, zero-padded per chunk (no padded copy of y)
+    n_frames = 1 + (n_padded - n_fft) // hop_length if n_padded >= n_fft else 0
     if n_frames < 2:
         return np.zeros(max(n_frames, 1)), sr / hop_length
     n = np.arange(n_fft)
@@ -183,8 +183,12 @@ def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2
     S_db = np.empty((n_mels, n_frames), dtype=np.float32)
     for a in range(0, n_frames, chunk_frames):
         b = min(n_frames, a + chunk_frames)
-        idx = (np.arange(a, b) * hop_length)[:, None] + n[None, :]
-        frames = yp[idx] * window
+        lo = a * hop_length - pad                     # the chunk's span in y's own indices
+        hi = (b - 1) * hop_length - pad + n_fft
+        seg = np.zeros(hi - lo, np.float32)
+        seg[max(0, -lo):min(hi, y.size) - lo] = y[max(0, lo):min(hi, y.size)]
+        idx = (np.arange(b - a) * hop_length)[:, None] + n[None, :]
+        frames = seg[idx] * window
         spec = np.fft.rfft(frames, n=n_fft, axis=1)
         power = (spec.real ** 2 + spec.imag ** 2).astype(np.float32)
         S_db[:, a:b] = 10.0 * np.log10(np.maximum(1e-10, mel @ power.T))
@@ -254,13 +258,14 @@ def read_melody_csv(path):
         raise MelodyError(f"{path}: malformed CSV ({e})") from None
     if not times:
         raise MelodyError(f"{path}: no rows")
-    t = check_curve(times, f"{path}: times")
+    t = np.asarray(times, dtype=np.float64)
+    if np.all(np.isfinite(t)) and t.max() > MAX_CURVE_SECONDS:
+        raise MelodyError(f"{path}: a time of {t.max():.4g} s; melody curves may span up to "
+                          f"{MAX_CURVE_SECONDS // 3600} hours")
+    t = check_curve(t, f"{path}: times")
     v = check_curve(values, f"{path}: values")
     if np.any(t < 0):
         raise MelodyError(f"{path}: negative times")
-    if t.max() > MAX_CURVE_SECONDS:
-        raise MelodyError(f"{path}: a time of {t.max():.4g} s; melody curves may span up to "
-                          f"{MAX_CURVE_SECONDS // 3600} hours")
     return t, v
 
 

@@ -63,12 +63,13 @@ def _mode_for(path):
 
 
 @contextlib.contextmanager
-def atomic_write(path, mode="w", encoding="utf-8"):
+def atomic_write(path, mode="w", encoding="utf-8", makedirs=False):
     """Open a temporary file beside `path` for writing; on success it replaces `path`, on any
-    failure it is removed and `path` is untouched."""
+    failure it is removed and `path` is untouched. makedirs: create the missing folders first."""
     path = os.path.abspath(os.fspath(path))
     folder = os.path.dirname(path)
-    os.makedirs(folder, exist_ok=True)
+    if makedirs:
+        os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
     try:
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": encoding})) as f:

@@ -506,14 +506,15 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     with blas.pinned(1):
         for i, k in enumerate(numbers):
             X = yield from _sample_take(model, style, T, target, seed_motion, np.random.default_rng([seed, k]),
-                                        st, i, len(numbers))
+                                        st, k, (i, len(numbers)))
             out.append(_motion(model, style, seed, k, X, target, st))
     return out
 
 
-def _sample_take(model, style, T, target, seed_motion, rng, st, i, n):
-    """One take's normalised feature frames (1, T, D), sampled frame by frame; yields progress
-    (i + t / T) / n. rng: the take's own stream (the seed clip, then the noise)."""
+def _sample_take(model, style, T, target, seed_motion, rng, st, k, place):
+    """Take k's normalised feature frames (T, D), sampled frame by frame; yields progress
+    (i + t / T) / n, place = (i, n). rng: the take's own stream (the seed clip, then the noise)."""
+    i, n = place
     S = model.seed_frames
     X = np.zeros((1, T, model.D), np.float32)
     if seed_motion is not None:
@@ -563,17 +564,23 @@ def _sample_take(model, style, T, target, seed_motion, rng, st, i, n):
             np.add(frame, mu, frame)
             np.heaviside(lg, zero_logits, X[:, t, Dc:])  # contacts: 1 where the logit > 0, else 0
         if t % 64 == 0:
+            if not np.isfinite(X[0, t]).all():   # weights that blow up: stop now, not after minutes
+                _check_finite(model, X[0, :t + 1], k)
             yield (i + t / T) / n  # a generator: the modal operator steps it and can stop it
     return X[0]
+
+
+def _check_finite(model, X, k):
+    bad = ~np.isfinite(X).all(axis=1)
+    if bad.any():
+        raise WeightsError(f"{model.path}: the model produced non-finite values from frame {int(np.argmax(bad))} "
+                           f"of take {k + 1}; these weights are not usable")
 
 
 def _motion(model, style, seed, k, X, target, st):
     """Normalised frames (T, D) of take k -> Motion (decoded, feet locked, melody line measured).
     Non-finite frames (weights that blow up) are an error, never a file full of nan."""
-    bad = ~np.isfinite(X).all(axis=1)
-    if bad.any():
-        raise WeightsError(f"{model.path}: the model produced non-finite values from frame {int(np.argmax(bad))} "
-                           f"of take {k + 1}; these weights are not usable")
+    _check_finite(model, X, k)
     feats = X.astype(np.float64) * model.std + model.mean
     rot, root, contacts = features.decode(model.skel, feats)
     if not (np.isfinite(rot).all() and np.isfinite(root).all()):

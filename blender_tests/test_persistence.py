@@ -1,0 +1,113 @@
+"""Nothing the user made is lost: takes survive save and reopen (checked in a fresh process),
+a second song replaces the first one's strip, a failing Generate leaves no timer behind."""
+import json
+import os
+import subprocess
+import sys
+
+import bpy
+import pytest
+
+from conftest import EXAMPLE_WAV, ROOT
+
+_REOPEN = """
+import json, sys, bpy
+bpy.ops.wm.open_mainfile(filepath=sys.argv[-2])
+takes = sorted(a.name for a in bpy.data.actions if a.get("dance_synth"))
+keys = {a.name: sum(len(fc.keyframe_points) for fc in a.layers[0].strips[0].channelbags[0].fcurves)
+        for a in bpy.data.actions if a.get("dance_synth")}
+json.dump({"takes": takes, "keys": keys}, open(sys.argv[-1], "w"))
+"""
+
+
+def reopen(path, tmp_path):
+    """The takes (and their key counts) of a saved file, read by a new Python process."""
+    out = str(tmp_path / "reopened.json")
+    subprocess.run([sys.executable, "-c", _REOPEN, path, out], check=True, cwd=ROOT)
+    with open(out) as f:
+        return json.load(f)
+
+
+def test_three_takes_and_two_generates_survive_save_and_reopen(addon, tmp_path):
+    s = bpy.context.scene.dance_synth
+    s.source, s.style, s.seconds, s.takes = "NONE", "waltz", 2.0, 3
+    assert bpy.ops.dance_synth.generate() == {"FINISHED"}
+    s.takes, s.seed = 1, 5
+    assert bpy.ops.dance_synth.generate() == {"FINISHED"}      # orphaned the first batch before
+    made = sorted(a.name for a in bpy.data.actions if a.get("dance_synth"))
+    assert len(made) == 4
+    path = str(tmp_path / "takes.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    got = reopen(path, tmp_path)
+    assert got["takes"] == made and all(n > 0 for n in got["keys"].values())
+
+
+def test_headless_job_saves_every_take(addon, tmp_path):
+    from dance_synth_addon import cli
+    path = str(tmp_path / "job.blend")
+    assert cli.run(["generate", "--style", "salsa", "--seconds", "2", "--takes", "3", "--save", path]) == 0
+    assert len(reopen(path, tmp_path)["takes"]) == 3
+
+
+def test_headless_job_refuses_to_save_over_its_input(addon, tmp_path):
+    from dance_synth_addon import cli
+    before = open(EXAMPLE_WAV, "rb").read()
+    assert cli.run(["generate", "--audio", EXAMPLE_WAV, "--style", "waltz", "--seconds", "2",
+                    "--save", EXAMPLE_WAV], log=lambda m: None) == 2
+    assert open(EXAMPLE_WAV, "rb").read() == before
+
+
+def test_a_second_song_replaces_the_first_ones_strip(addon, tmp_path):
+    from dance_synth_addon.core import audio
+    import numpy as np
+    other = str(tmp_path / "other.wav")
+    audio.write_wav(other, np.sin(np.arange(22050 * 4) / 11.0) * 0.3, 22050)
+    se = bpy.context.scene.sequence_editor_create()
+    mine = se.strips.new_sound("my own track", other, channel=3, frame_start=1)   # the user's: kept
+    assert bpy.ops.dance_synth.load_audio(filepath=EXAMPLE_WAV) == {"FINISHED"}
+    assert bpy.ops.dance_synth.load_audio(filepath=other) == {"FINISHED"}
+    ours = [st for st in se.strips if st.get("dance_synth_song")]
+    assert len(ours) == 1 and ours[0].sound.filepath.endswith("other.wav")
+    assert mine.name in se.strips
+
+
+def test_modal_generate_cleans_up_on_any_exception(addon):
+    """A failure that is not the project's own error still removes the timer and the progress."""
+    from dance_synth_addon import ops
+
+    class Ctx:
+        class window_manager:
+            removed = []
+            ended = []
+
+            @classmethod
+            def event_timer_remove(cls, t):
+                cls.removed.append(t)
+
+            @classmethod
+            def progress_end(cls):
+                cls.ended.append(1)
+
+            @staticmethod
+            def progress_update(v):
+                pass
+
+        class workspace:
+            @staticmethod
+            def status_text_set(t):
+                pass
+
+    def broken():
+        yield 0.1
+        raise RuntimeError("a bug")
+
+    class Op:      # the operator's own modal and _end, on a stand-in (bpy structs need registration)
+        modal = ops.DANCE_SYNTH_OT_generate.modal
+        _end = ops.DANCE_SYNTH_OT_generate._end
+
+    op = Op()
+    op.job, op.timer = broken(), "timer"
+    ev = type("E", (), {"type": "TIMER"})()
+    with pytest.raises(RuntimeError, match="a bug"):
+        op.modal(Ctx, ev)
+    assert Ctx.window_manager.removed == ["timer"] and Ctx.window_manager.ended == [1] and op.timer is None
