@@ -306,3 +306,37 @@ def test_bundled_take_is_the_same_under_one_and_two_threads_and_in_a_batch(tmp_p
     eb = quat.to_euler_degrees(b["rot"], "ZXY")
     assert np.abs(a["root"] - b["root"]).max() < 1e-3
     assert np.abs(((ea - eb) + 180) % 360 - 180).max() < 1e-3
+
+
+_FLAC_SCRIPT = """
+import bpy, aud, numpy as np, sys
+snd = aud.Sound.buffer((np.sin(np.arange(22050 * 3) / 9.0) * 0.3).astype(np.float32)[:, None], 22050)
+snd.write(sys.argv[-1], 22050, aud.CHANNELS_MONO, aud.FORMAT_S16, aud.CONTAINER_FLAC, aud.CODEC_FLAC)
+"""
+
+
+def test_flac_decodes_from_the_core_command_line_with_the_bpy_wheel(tmp_path):
+    """`aud` exists only after `import bpy`: the core CLI imports it itself for non-WAV audio."""
+    pytest.importorskip("bpy")
+    flac = str(tmp_path / "song.flac")
+    subprocess.run([sys.executable, "-c", _FLAC_SCRIPT, flac], check=True)
+    out = tmp_path / "t.bvh"
+    r = subprocess.run([sys.executable, "-m", "dance_synth_addon.core", "generate", "--audio", flac, "--style",
+                        "waltz", "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "90 frames" in r.stdout and out.exists()
+
+
+def test_fuzz_bone_maps(tmp_path):
+    """1,000 mutated bone-map files: InputError or a valid map, nothing else."""
+    from test_readers import N_FUZZ, mutate
+    raw = json.dumps({"name": "m", "map": {"Hips": "hips", "Spine": "spine", "LeftFoot": "foot.L"},
+                      "properties": {"thigh.L": {"ik_fk": 1.0}}, "parents": {"a": "b"}}).encode()
+    rng = np.random.default_rng(9)
+    p = tmp_path / "m.json"
+    for _ in range(N_FUZZ):
+        p.write_bytes(mutate(raw, rng))
+        try:
+            bonemap.load_map_file(str(p))
+        except InputError:
+            pass
