@@ -103,7 +103,7 @@ def main():
     print(f"melody consistency: Pearson r(requested, generated melody line), {a.seconds:g} s, {a.takes} takes each, "
           f"after the {model.seed_frames} seed frames\n")
     print("gain 0 is the paper's open-loop trend signal; a gain > 0 closes the loop on the take's own level (the error plus its leaky integral) "
-          "and sets the sampling spread from the same error (synth.ControlLoop); 'spread fixed' is that gain with "
+          "and sets the sampling spread from the same error (core.control.ControlLoop); 'spread fixed' is that gain with "
           "the level feedback only\n")
     print("music lines map onto the style by distribution (melody.match_to_style), drawn and held-out lines "
           "linearly (fit_to_style); the last column is r against the curve before that mapping (the onset line itself "

@@ -92,7 +92,7 @@ class GenerateParams:
     seed: int = 0
     takes: int = 1
     temperature: float = 1.0
-    control_gain: float = None    # melody follow strength (synth.ControlLoop); None = synth.CONTROL_GAIN
+    control_gain: float = None    # melody follow strength (core.control.ControlLoop); None = its CONTROL_GAIN
     seconds: float = 0.0          # 0: the scene's frame range
     foot_lock: bool = True
     use_melody: bool = True       # False: random dance

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from dance_synth_addon.core import footlock, quat, stroke, synth
+from dance_synth_addon.core import control, footlock, noise, quat, stroke, synth, weights
 from dance_synth_addon.core.errors import InputError, MelodyError
 from dance_synth_addon.core.skeleton import Skeleton, fk
 
@@ -56,14 +56,14 @@ def test_melody_speed_index_gives_the_raw_melody_line():
 def test_control_loop_gain_zero_is_the_open_loop_trend(tiny_model):
     from dance_synth_addon.core import melody
     target = np.sin(np.linspace(0, 6, 90)) + 3.0
-    loop = synth.ControlLoop(tiny_model, target, 0.0, tiny_model.styles[0])
+    loop = control.ControlLoop(tiny_model, target, 0.0, tiny_model.styles[0])
     sig = loop.signal(40, np.zeros((2, tiny_model.D), np.float32))
     want = melody.control_signal(target, tiny_model.fps)[40] / tiny_model.control_scale
     assert np.allclose(sig, want[None], atol=1e-6)
     assert np.allclose(loop.open_loop()[40], want)
     assert np.all(loop.noise_gain == 1.0)          # open loop samples at the user's temperature
     with pytest.raises(InputError, match="gain"):
-        synth.ControlLoop(tiny_model, target, -1.0, tiny_model.styles[0])
+        control.ControlLoop(tiny_model, target, -1.0, tiny_model.styles[0])
 
 
 def test_control_loop_add_equals_its_signal_through_the_control_convs(tiny_model):
@@ -72,7 +72,7 @@ def test_control_loop_add_equals_its_signal_through_the_control_convs(tiny_model
     net = tiny_model.net
     rng = np.random.default_rng(1)
     target = np.abs(rng.normal(3.0, 1.0, 120))
-    fast, ref = (synth.ControlLoop(tiny_model, target, 4.0, tiny_model.styles[0]) for _ in range(2))
+    fast, ref = (control.ControlLoop(tiny_model, target, 4.0, tiny_model.styles[0]) for _ in range(2))
     P = fast.P
     static = rng.normal(size=(120, net.cond_dim)).astype(np.float32)
     static[:, :P] = 0.0
@@ -91,7 +91,7 @@ def test_control_loop_add_equals_its_signal_through_the_control_convs(tiny_model
 def test_control_loop_integral_builds_up_on_a_steady_error_and_leaks_away(tiny_model):
     target = np.full(200, 6.0)
     target[100:] = 0.0
-    loop = synth.ControlLoop(tiny_model, target, 4.0, tiny_model.styles[0])
+    loop = control.ControlLoop(tiny_model, target, 4.0, tiny_model.styles[0])
     rest = np.zeros((1, tiny_model.D), np.float32)
     rest[:, loop.sp] = -loop.sp_mean / loop.sp_std        # melody joints still: the level stays 0
     fb = [float(loop._error(t, rest)[0]) for t in range(200)]
@@ -99,30 +99,30 @@ def test_control_loop_integral_builds_up_on_a_steady_error_and_leaks_away(tiny_m
     assert fb[S - 1] == 0.0                                 # nothing in the seed frames
     assert fb[S] > 6.0 and fb[99] > fb[60] > fb[S + 1] > fb[S]   # a take stuck below the request is pushed harder
     # leaky: bounded by error * (1 + INTEGRAL * tau), and it decays once the error is gone
-    assert fb[99] < 6.0 * (1 + synth.INTEGRAL * synth.INTEGRAL_TAU_S) + 1e-6
-    tau = synth.INTEGRAL_TAU_S * tiny_model.fps
+    assert fb[99] < 6.0 * (1 + control.INTEGRAL * control.INTEGRAL_TAU_S) + 1e-6
+    tau = control.INTEGRAL_TAU_S * tiny_model.fps
     assert abs(fb[100 + int(tau)] / fb[100] - np.exp(-int(tau) / tau)) < 1e-3
     assert np.all(loop.noise_gain > 0)
 
 
 def test_control_loop_widens_sampling_of_a_slow_take_and_narrows_a_fast_one(tiny_model):
     target = np.full(90, 6.0)
-    loop = synth.ControlLoop(tiny_model, target, synth.CONTROL_GAIN, tiny_model.styles[0])
+    loop = control.ControlLoop(tiny_model, target, control.CONTROL_GAIN, tiny_model.styles[0])
     speed = np.array([0.0, 6.0, 1e3])               # m/s of the melody joints: still, on target, far too fast
     frames = np.zeros((3, tiny_model.D), np.float32)
     frames[:, loop.sp] = -loop.sp_mean / loop.sp_std   # every melody joint at rest ...
     frames[:, loop.sp[0, 0]] = (speed - loop.sp_mean[0, 0]) / loop.sp_std[0, 0]   # ... but the first, along x
     loop.add(np.zeros((3, loop.w_feedback.shape[0]), np.float32), 40, frames)
     g = loop.noise_gain[:, 0]
-    assert g[0] > 1.0 and abs(g[1] - 1.0) < 1e-3 and g[2] == synth.NOISE_RANGE[0], g
-    assert np.all((g >= synth.NOISE_RANGE[0]) & (g <= synth.NOISE_RANGE[1]))
+    assert g[0] > 1.0 and abs(g[1] - 1.0) < 1e-3 and g[2] == control.NOISE_RANGE[0], g
+    assert np.all((g >= control.NOISE_RANGE[0]) & (g <= control.NOISE_RANGE[1]))
 
 
 def test_energy_guard_widens_sampling_only_under_the_style_floor(tiny_model):
-    guard = synth.EnergyGuard(tiny_model, tiny_model.styles[0], 3)
+    guard = control.EnergyGuard(tiny_model, tiny_model.styles[0], 3)
     assert np.all(guard.noise_gain == 1.0)
     st = tiny_model.melody_stats[tiny_model.styles[0]]
-    assert abs(guard.floor - (st["mean"] - synth.GUARD_FLOOR_STD * st["std"])) < 1e-9
+    assert abs(guard.floor - (st["mean"] - control.GUARD_FLOOR_STD * st["std"])) < 1e-9
     speed = np.array([0.0, guard.floor + 1.0, 1e3])   # m/s of the melody joints: still, above the floor, fast
     frames = np.zeros((3, tiny_model.D), np.float32)
     frames[:, guard.sp] = -guard.sp_mean / guard.sp_std
@@ -133,17 +133,17 @@ def test_energy_guard_widens_sampling_only_under_the_style_floor(tiny_model):
     guard.level = None                                        # restart the average at these speeds
     guard.update(S, frames)
     g = guard.noise_gain[:, 0]
-    want0 = min(np.exp(synth.GUARD_FOLLOW * max(guard.floor, 0.0) / guard.std), synth.GUARD_MAX)
+    want0 = min(np.exp(control.GUARD_FOLLOW * max(guard.floor, 0.0) / guard.std), control.GUARD_MAX)
     assert abs(g[0] - want0) < 1e-5 and g[1] == 1.0 and g[2] == 1.0, g
-    assert np.all(g <= synth.GUARD_MAX)
+    assert np.all(g <= control.GUARD_MAX)
 
 
 def test_random_mode_guard_spread_reaches_the_sampling(tiny_model, monkeypatch):
     """Same seed, guard never acting (floor out of reach) vs always at its widest: the seed frames
     agree, the sampled frames do not, and stay finite."""
-    monkeypatch.setattr(synth, "GUARD_FLOOR_STD", 1e9)
+    monkeypatch.setattr(control, "GUARD_FLOOR_STD", 1e9)
     b = synth.generate(tiny_model.styles[0], 3.0, seed=4, model=tiny_model, foot_lock=False)[0]
-    monkeypatch.setattr(synth, "GUARD_FLOOR_STD", -1e9)     # every frame under the floor: widest spread
+    monkeypatch.setattr(control, "GUARD_FLOOR_STD", -1e9)     # every frame under the floor: widest spread
     c = synth.generate(tiny_model.styles[0], 3.0, seed=4, model=tiny_model, foot_lock=False)[0]
     S = tiny_model.seed_frames
     assert np.array_equal(b.local_rot[:S], c.local_rot[:S])
@@ -154,7 +154,7 @@ def test_random_mode_guard_spread_reaches_the_sampling(tiny_model, monkeypatch):
 def test_closed_loop_control_follows_the_requested_line():
     """Bundled weights: the produced melody line follows drawn curves far better with feedback
     (measured over several curves in benchmarks/control.py; this pins the effect, not the number)."""
-    if not os.path.exists(synth.wmod.DEFAULT_PATH):
+    if not os.path.exists(weights.DEFAULT_PATH):
         pytest.skip("no bundled weights file")
     from dance_synth_addon.core import melody
     model = synth.load_model()
@@ -317,24 +317,24 @@ def test_music_lines_map_by_distribution_and_curves_linearly(tmp_path, tiny_weig
 
 def test_smooth_noise_is_unit_variance_and_order_two_is_smoother():
     def run(order, rho, n=3000):
-        noise = synth.SmoothNoise([np.random.default_rng([5, k]) for k in range(2)], 64, rho, order)
-        return np.stack([noise.next() for _ in range(n)])           # (n, 2, 64)
+        src = noise.SmoothNoise([np.random.default_rng([5, k]) for k in range(2)], 64, rho, order)
+        return np.stack([src.next() for _ in range(n)])           # (n, 2, 64)
     for order in (1, 2):
         e = run(order, 0.9)
         assert abs(e.var() - 1.0) < 0.1, (order, e.var())
     acc = {o: np.diff(run(o, 0.9), 2, axis=0).var() for o in (1, 2)}
     assert acc[2] < 0.25 * acc[1], acc
     with pytest.raises(InputError, match="order"):
-        synth.SmoothNoise([np.random.default_rng(0)], 4, 0.9, 3)
+        noise.SmoothNoise([np.random.default_rng(0)], 4, 0.9, 3)
 
 
 def test_smooth_noise_chunks_equal_the_frame_by_frame_filter():
     """The chunked filter (products with the impulse responses) gives what the recurrence gives one
     frame at a time on the same white draws, across chunk boundaries, for both orders."""
-    rho, dim, n = 0.9, 5, 3 * synth.WHITE_CHUNK + 7
+    rho, dim, n = 0.9, 5, 3 * noise.WHITE_CHUNK + 7
     for order in (1, 2):
-        noise = synth.SmoothNoise([np.random.default_rng([7, k]) for k in range(3)], dim, rho, order)
-        got = np.stack([noise.next() for _ in range(n)])             # (n, 3, dim)
+        src = noise.SmoothNoise([np.random.default_rng([7, k]) for k in range(3)], dim, rho, order)
+        got = np.stack([src.next() for _ in range(n)])             # (n, 3, dim)
         rngs = [np.random.default_rng([7, k]) for k in range(3)]
         w = np.stack([r.standard_normal((n + 200, dim)) for r in rngs], axis=1)   # the same streams
         b = np.sqrt(1 - rho ** 2)

@@ -9,9 +9,9 @@ own history and the control has to do the work (open-loop r ~ 0.1, closed loop ~
 benchmarks/RESULTS_control.md). Each step here adds, to train.py's own loss on a data batch
 (which keeps the dance realistic), a melody loss on the model's own takes:
   1. from 30 real seed frames the current weights dance freely for the rest of a training window,
-     exactly as at synthesis time (numpy streaming, synth.ControlLoop at --control-gain and
-     --control-integral, by default those the shipped weights were tuned with: gain 4, no integral;
-     the window's own melody line as the request, synth.SmoothNoise);
+     in the sampling loop synthesis runs (core.sampling.sample_frames: ControlLoop at --control-gain
+     and --control-integral, by default those the shipped weights were tuned with: gain 4, no
+     integral; EnergyGuard in random takes; the window's own melody line as the request);
   2. a torch pass over that own history with the same control inputs re-derives the sampled frames
      (mean + spread x the same draws) with gradients;
   3. the loss is the squared difference, in units of the style's melody spread, between the
@@ -42,7 +42,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from training import data as data_mod, kinematics, train as train_mod  # noqa: E402
 from training.model import distill_kl, from_weights, load_teacher, losses  # noqa: E402
-from dance_synth_addon.core import features, melody, synth, weights as wmod  # noqa: E402
+from dance_synth_addon.core import features, melody, sampling, synth, weights as wmod  # noqa: E402
 
 LEVEL_SIGMA_S = 0.5     # smoothing of requested and produced level in the melody loss
 WINDOW = 240            # frames per own take (8 s: 30 seed + 210 free)
@@ -95,10 +95,7 @@ def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True, mus
     unstretched, is then only the reference the loss compares with, so random takes keep the data's
     energy rather than drift with the controlled ones.
     -> own frames X (B, L, D), control inputs C (B, L, K), draws E (B, L, Dc), requests (B, L)."""
-    net = rt.net
     B, L, S, D = len(wins), WINDOW, rt.seed_frames, rt.D
-    Dc = D - 2
-    P = rt.cfg["control_points"]
     X = np.zeros((B, L, D), np.float32)
     req = np.zeros((B, L))
     rng = np.random.default_rng(seed)
@@ -110,22 +107,11 @@ def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), control=True, mus
         if control and music is not None and music[b] is not None:
             req[b] = music[b]
     req[:, :S] = np.asarray([seqs[i]["melody"][s:s + S] for i, s in wins])   # the seed frames' own level
-    loops = [synth.ControlLoop(rt, req[b], gain, style, integral=integral) for b in range(B)] if control else []
-    noise = synth.SmoothNoise([np.random.default_rng([seed, b]) for b in range(B)], Dc,
-                              synth.NOISE_CORRELATION, synth.NOISE_ORDER)
-    C = np.zeros((B, L, net.cond_dim), np.float32)
-    C[:, :, P] = 1.0 if control else 0.0
-    C[:, :, P + 1 + rt.style_index(style)] = 1.0
-    E = np.zeros((B, L, Dc), np.float32)
-    state = net.init_state(B)
-    for t in range(1, L):
-        for b, lp in enumerate(loops):
-            C[b, t, :P] = lp.signal(t, X[b:b + 1, t - 1])[0]
-        mu, ls, lg = net.step(state, X[:, t - 1], net.cond_terms(C[:, t]))
-        if t >= S:
-            E[:, t] = noise.next() * (np.concatenate([lp.noise_gain for lp in loops]) if control else 1.0)
-            X[:, t, :Dc] = mu + np.exp(ls) * E[:, t]
-            X[:, t, Dc:] = (lg > 0).astype(np.float32)
+    rec = sampling.Record(B, L, rt.net.cond_dim, D - 2)
+    st = sampling.Settings(control_gain=gain, control_integral=integral)
+    sampling.run(sampling.sample_frames(rt, style, X, req if control else None,
+                                        [np.random.default_rng([seed, b]) for b in range(B)], st, record=rec))
+    C, E = rec.C, rec.E
     return X, C, E, req
 
 
