@@ -5,12 +5,22 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 OUT    := out
 
-.PHONY: demo test test-core test-blender addon benchmarks clean
+.PHONY: demo test test-core test-numpy2 test-blender addon benchmarks clean
 
 $(VENV)/.runtime: requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip==24.3.1
 	$(PY) -m pip install -q -r requirements.txt
+	touch $@
+
+# numpy 2 beside Blender's 1.26: the tests of core that need neither torch, librosa nor bpy
+NP2    := .venv-np2
+NP2_TESTS := tests/test_synth.py tests/test_readers.py tests/test_weights.py tests/test_quat.py \
+	tests/test_hostile_inputs.py tests/test_skeleton_features.py tests/test_bonemap.py tests/test_core_imports.py
+
+$(NP2)/.ok: requirements-numpy2.txt
+	test -x $(NP2)/bin/python || $(PYTHON) -m venv $(NP2)
+	$(NP2)/bin/python -m pip install -q -r requirements-numpy2.txt
 	touch $@
 
 $(VENV)/.train: requirements-train.txt $(VENV)/.runtime
@@ -23,12 +33,16 @@ demo: $(VENV)/.runtime
 	$(PY) run_blender_job.py generate --audio examples/example_song.wav --style waltz --seed 3 \
 		--render $(OUT)/demo.mp4 --resolution 640x360 --save $(OUT)/demo.blend --out $(OUT)/demo.bvh
 
-test: $(VENV)/.train
+test: $(VENV)/.train $(NP2)/.ok
 	$(PY) -m pytest tests/ -q -rs
+	$(NP2)/bin/python -m pytest $(NP2_TESTS) -q -rs -W error::DeprecationWarning
 	$(PY) blender_tests/run.py -q -rs
 
 test-core: $(VENV)/.train
 	$(PY) -m pytest tests/ -q -rs
+
+test-numpy2: $(NP2)/.ok
+	$(NP2)/bin/python -m pytest $(NP2_TESTS) -q -rs -W error::DeprecationWarning
 
 test-blender: $(VENV)/.runtime
 	$(PY) blender_tests/run.py -q -rs

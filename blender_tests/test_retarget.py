@@ -165,15 +165,21 @@ def test_rest_pose_aware_t_and_a_pose_agree(dance):
     assert worst < 1e-3
 
 
-def test_root_motion_on_object_and_unmapped_bones_left_alone(dance):
+def test_root_motion_on_object_and_unmapped_bones(dance):
+    """Bones between mapped ones are keyed at rest (a pose the file had does not remain); leaves
+    beyond the map (HeadTop_End, HandMiddle1) are left alone."""
     from dance_synth_addon import retarget
     arm, take = dance
     rig = rigs.build_mixamo(bpy.context, "MixObj", 0.0)
+    rig.pose.bones["mixamorig:Spine1"].rotation_quaternion = (0.9, 0.3, 0.0, 0.0)   # a pose left in the file
     act = retarget.retarget(bpy.context, arm, rig, root_motion="OBJECT", clean_feet=False, action=take)
     cb = act.layers[0].strips[0].channelbags[0]
     paths = {fc.data_path for fc in cb.fcurves}
     assert "location" in paths
-    assert not any("HeadTop_End" in p or "Spine1" in p or "HandMiddle1" in p for p in paths)
+    assert not any("HeadTop_End" in p or "HandMiddle1" in p for p in paths)
+    bpy.context.scene.frame_set(60)
+    q = np.array(rig.pose.bones["mixamorig:Spine1"].rotation_quaternion)
+    assert np.allclose(np.abs(q), [1, 0, 0, 0], atol=1e-6)
     bpy.context.scene.frame_set(120)
     assert np.linalg.norm(np.array(rig.location)[:2]) > 1e-3      # the object travels
 

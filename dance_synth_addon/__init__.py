@@ -9,8 +9,8 @@ _classes = ()
 def register():
     global _cli_handle, _classes
     import bpy
-    from . import props, ops, ui, retarget, cli
-    _classes = props.classes + ops.classes + retarget.classes + ui.classes
+    from . import props, ops, ui, cli
+    _classes = props.classes + ops.classes + ui.classes
     for c in _classes:
         bpy.utils.register_class(c)
     props.register()

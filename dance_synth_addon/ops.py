@@ -1,13 +1,14 @@
 """Operators: thin. Each reads its properties, calls dance_scene/core, and turns a
 DanceSynthError into one error report with the scene unchanged."""
+import os
 import time
 
 import bpy
 from bpy.props import FloatProperty, StringProperty
-from bpy_extras.io_utils import ImportHelper
+from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import dance_scene, melody_curve
-from .core.errors import Cancelled, DanceSynthError, InputError
+from .core.errors import DanceSynthError, InputError
 
 
 def _settings(context):
@@ -256,6 +257,80 @@ class DANCE_SYNTH_OT_continue(Guarded, bpy.types.Operator):
         return f"New take {act.name}"
 
 
+class DANCE_SYNTH_OT_bone_map_detect(bpy.types.Operator):
+    """Fill the bone map from the target rig's bone names (preset, else fuzzy matching)"""
+    bl_idname = "dance_synth.bone_map_detect"
+    bl_label = "Detect Bone Map"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from . import retarget
+        from .core import bonemap
+        s = context.scene.dance_synth
+        if s.target_rig is None or s.target_rig.type != "ARMATURE":
+            self.report({"ERROR"}, "pick a target armature first")
+            return {"CANCELLED"}
+        names = [b.name for b in s.target_rig.data.bones]
+        name, mapping = bonemap.detect(names)
+        retarget.fill_settings(s, mapping, name)
+        lines = bonemap.report(name, mapping, names)
+        retarget.set_report(s, lines)
+        warn = [m for lv, m in lines if lv == "WARNING"]
+        self.report({"WARNING"} if warn else {"INFO"}, f"Bone map: {name}" + (f"; {'; '.join(warn)}" if warn else ""))
+        return {"FINISHED"}
+
+
+class DANCE_SYNTH_OT_bone_map_save(Guarded, bpy.types.Operator, ExportHelper):
+    """Save the bone map as a JSON file"""
+    bl_idname = "dance_synth.bone_map_save"
+    bl_label = "Save Bone Map"
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+    def run(self, context):
+        from .core import bonemap
+        s = context.scene.dance_synth
+        bonemap.save_map_file(self.filepath, os.path.splitext(os.path.basename(self.filepath))[0],
+                              {it.source: it.target for it in s.bone_map})
+
+
+class DANCE_SYNTH_OT_bone_map_load(Guarded, bpy.types.Operator, ImportHelper):
+    """Load a bone map JSON file (a preset or one you saved)"""
+    bl_idname = "dance_synth.bone_map_load"
+    bl_label = "Load Bone Map"
+    bl_options = {"REGISTER", "UNDO"}
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+    def run(self, context):
+        from . import retarget
+        from .core import bonemap
+        d = bonemap.load_map_file(self.filepath)
+        s = context.scene.dance_synth
+        retarget.fill_settings(s, d["map"], d["name"], s.target_rig)
+
+
+class DANCE_SYNTH_OT_retarget(Guarded, bpy.types.Operator):
+    """Retarget the active dance take onto the target rig as a new action"""
+    bl_idname = "dance_synth.retarget"
+    bl_label = "Retarget"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def run(self, context):
+        from . import retarget
+        s = context.scene.dance_synth
+        if s.target_rig is None:
+            raise InputError("pick a target armature")
+        lines = []
+        act = retarget.retarget(context, s.armature, s.target_rig, retarget.mapping_from_settings(s, s.target_rig),
+                                s.root_motion, s.foot_cleanup, report=lines)
+        retarget.set_report(s, lines)
+        warn = [m for lv, m in lines if lv == "WARNING"]
+        if warn:
+            self.report({"WARNING"}, "; ".join(warn))
+        return f"Retargeted onto {s.target_rig.name}: {act.name}"
+
+
 classes = (DANCE_SYNTH_OT_load_audio, DANCE_SYNTH_OT_load_midi, DANCE_SYNTH_OT_melody_reset,
            DANCE_SYNTH_OT_melody_preset, DANCE_SYNTH_OT_melody_scale, DANCE_SYNTH_OT_melody_draw,
-           DANCE_SYNTH_OT_generate, DANCE_SYNTH_OT_continue)
+           DANCE_SYNTH_OT_generate, DANCE_SYNTH_OT_continue, DANCE_SYNTH_OT_bone_map_detect,
+           DANCE_SYNTH_OT_bone_map_save, DANCE_SYNTH_OT_bone_map_load, DANCE_SYNTH_OT_retarget)

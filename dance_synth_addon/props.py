@@ -89,6 +89,8 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
     bone_map: CollectionProperty(type=DanceBoneMapItem)
     bone_map_index: IntProperty()
     bone_map_preset: StringProperty(name="Bone map preset")
+    retarget_report: StringProperty(name="Retarget report", description="What the last Detect or Retarget "
+                                    "found, as JSON [(level, message)]; the panel shows it")
 
 
 classes = (DanceBoneMapItem, DanceSynthSettings)

@@ -1,29 +1,32 @@
-"""Retarget a dance take onto the animator's rig: bone maps in a UI list (auto-detected, editable,
-saved/loaded as JSON), a new action on the target with its own rotation modes, root motion on the
-hips bone or the armature object, optional foot clean-up. The math is core/retarget.py."""
+"""Retarget a dance take onto the animator's rig: a new action on the target with its own rotation
+modes, root motion on the hips bone or the armature object, optional foot clean-up. The rig is
+read in world space (its object transform and parents are part of it); the math is
+core/retarget.py, the bone maps core/bonemap.py, the panel and operators ui.py and ops.py."""
 import json
-import os
 
-import bpy
 import numpy as np
-from bpy.props import StringProperty
-from bpy_extras.io_utils import ExportHelper, ImportHelper
 from mathutils import Quaternion
 
 from . import bake
-from .ops import Guarded
-from .ui import _DancePanel
-from .core import bonemap
+from .core import bonemap, quat
 from .core import retarget as rt
 from .core.errors import InputError
 
 RESULT_KEY = "dance_synth_retarget"
+TILT_WARN_DEG = 30.0       # a rig whose rest pose leans more than this is told so
+
+
+def _orthonormal(m):
+    """The rotation nearest a 3x3 matrix (object scale, even non-uniform, removed)."""
+    u, _, vt = np.linalg.svd(m)
+    r = u @ vt
+    return r if np.linalg.det(r) > 0 else u @ np.diag([1.0, 1.0, -1.0]) @ vt
 
 
 def rig_description(rig_obj, follows=None):
-    """The target's rest pose as a core TargetRig (bones parents-first, core frame). A preset's
-    'parents' (bonemap.rig_extras; pass them as `follows` if already known) replace the hierarchy
-    parent of constraint-driven controls."""
+    """The target's rest pose in world space as a core TargetRig (bones parents-first, core axes).
+    A preset's 'parents' (bonemap.rig_extras; pass them as `follows` if already known) replace the
+    hierarchy parent of constraint-driven controls."""
     bones = list(rig_obj.data.bones)
     if follows is None:
         _, follows = bonemap.rig_extras([b.name for b in bones])
@@ -47,10 +50,16 @@ def rig_description(rig_obj, follows=None):
     names = [b.name for b in order]
     idx = {n: i for i, n in enumerate(names)}
     parents = np.array([idx[parent(b).name] if parent(b) else -1 for b in order])
-    heads = bake.to_core(np.array([b.head_local for b in order]))
-    tails = bake.to_core(np.array([b.tail_local for b in order]))
+    M = np.array(rig_obj.matrix_world)
+
+    def world(points):
+        p = np.asarray(points, np.float64)
+        return p @ M[:3, :3].T + M[:3, 3]
+    heads = bake.to_core(world([b.head_local for b in order]))
+    tails = bake.to_core(world([b.tail_local for b in order]))
+    R = _orthonormal(M[:3, :3])
     C = bake.CORE_TO_BLENDER
-    rest = np.einsum("ji,njk->nik", C, np.array([np.array(b.matrix_local)[:3, :3] for b in order]))
+    rest = np.einsum("ji,njk->nik", C, np.array([R @ np.array(b.matrix_local)[:3, :3] for b in order]))
     return rt.TargetRig(names, parents, heads, tails, rest)
 
 
@@ -61,11 +70,15 @@ def mapping_from_settings(s, rig_obj):
     return bonemap.detect([b.name for b in rig_obj.data.bones])[1]
 
 
-def fill_settings(s, mapping, preset_name):
+def fill_settings(s, mapping, preset_name, rig_obj=None):
+    """The panel's bone map list from a map (a preset's alternatives resolved on rig_obj)."""
+    if rig_obj is not None:
+        mapping = {**mapping, **bonemap.resolve(mapping, [b.name for b in rig_obj.data.bones])}
     s.bone_map.clear()
     for j in rt_joint_names():
         it = s.bone_map.add()
-        it.source, it.target = j, mapping.get(j, "")
+        v = mapping.get(j, "")
+        it.source, it.target = j, (v if isinstance(v, str) else v[0])
     s.bone_map_preset = preset_name
 
 
@@ -74,7 +87,13 @@ def rt_joint_names():
     return JOINT_NAMES
 
 
+def set_report(s, lines):
+    """Keep [(level, message)] for the panel to show (warnings in the panel, not only the status bar)."""
+    s.retarget_report = json.dumps(lines)
+
+
 def _euler_keys(quats, mode):
+    """Euler keys in Blender's own convention, each compatible with the one before (no flips)."""
     out = np.zeros((len(quats), 3))
     prev = None
     for t, q in enumerate(quats):
@@ -84,8 +103,27 @@ def _euler_keys(quats, mode):
     return out
 
 
-def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clean_feet=True, action=None):
-    """Write the dance armature's take (its active action, or `action`) onto rig_obj as a new action."""
+def _write_rotation(cbag, pb, q, frames):
+    bn = pb.name
+    if pb.rotation_mode == "QUATERNION":
+        for k in range(4):
+            bake.write_fcurve(cbag, f'pose.bones["{bn}"].rotation_quaternion', k, frames, q[:, k], bn)
+    elif pb.rotation_mode == "AXIS_ANGLE":
+        angle, axis = quat.to_axis_angle(q)
+        vals = np.column_stack([angle, axis])
+        for k in range(4):
+            bake.write_fcurve(cbag, f'pose.bones["{bn}"].rotation_axis_angle', k, frames, vals[:, k], bn)
+    else:
+        e = _euler_keys(q, pb.rotation_mode)
+        for k in range(3):
+            bake.write_fcurve(cbag, f'pose.bones["{bn}"].rotation_euler', k, frames, e[:, k], bn)
+
+
+def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clean_feet=True, action=None,
+             report=None):
+    """Write the dance armature's take (its active action, or `action`) onto rig_obj as a new action.
+    report: a list that receives (level, message) pairs: what was unmapped, switched or guessed."""
+    report = [] if report is None else report
     if rig_obj is None or rig_obj.type != "ARMATURE":
         raise InputError("pick a target armature")
     if rig_obj == dance_arm:
@@ -97,62 +135,46 @@ def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clea
         raise InputError("the dance armature has no take to retarget")
     names = [b.name for b in rig_obj.data.bones]
     if mapping is None:
-        _, mapping = bonemap.detect(names)
+        preset, mapping = bonemap.detect(names)
+        report += [r for r in bonemap.report(preset, mapping, names) if r[0] == "WARNING"]
     bonemap.check(mapping, names)
     skel, rot, root, contacts, fps, start = bake.read_motion(dance_arm, action)
     switches, follows = bonemap.rig_extras(names)     # once, for the transfer and the keyed switches
     rig = rig_description(rig_obj, follows).subset(mapping.values())
     res = rt.retarget(skel, rot, root, rig, mapping, contacts=contacts, clean_feet=clean_feet)
+    if res.tilt > TILT_WARN_DEG:
+        report.append(("WARNING", f"{rig_obj.name}'s rest pose leans {res.tilt:.0f} degrees from world up; "
+                                  "the dance follows the rig's own up"))
     frames = (start + np.arange(rot.shape[0])).astype(np.float32)
     info = json.loads(action[bake.ACTION_KEY])
     new, slot, cbag = bake.new_action(rig_obj, f"{action.name}_{rig_obj.name}")
-    for jn, bn in mapping.items():
-        i = rig.index(bn)
-        pb = rig_obj.pose.bones[bn]
-        q = res.basis[:, i]
-        if pb.rotation_mode == "QUATERNION":
-            for k in range(4):
-                bake.write_fcurve(cbag, f'pose.bones["{bn}"].rotation_quaternion', k, frames, q[:, k], bn)
-        elif pb.rotation_mode == "AXIS_ANGLE":
-            from .core import quat
-            v = quat.log(q)
-            ang = np.linalg.norm(v, axis=-1)
-            ax = np.where(ang[:, None] > 1e-9, v / np.maximum(ang[:, None], 1e-9), [0.0, 1.0, 0.0])
-            vals = np.column_stack([ang, ax])
-            for k in range(4):
-                bake.write_fcurve(cbag, f'pose.bones["{bn}"].rotation_axis_angle', k, frames, vals[:, k], bn)
-        else:
-            e = _euler_keys(q, pb.rotation_mode)
-            for k in range(3):
-                bake.write_fcurve(cbag, f'pose.bones["{bn}"].rotation_euler', k, frames, e[:, k], bn)
+    # every bone the transfer placed: the mapped ones and those between them (at rest relative to
+    # their parent), so a pose left in the file (an importer's T-pose) does not remain on them
+    for i, bn in enumerate(rig.names):
+        if bn in rig_obj.pose.bones:
+            _write_rotation(cbag, rig_obj.pose.bones[bn], res.basis[:, i], frames)
+    unmapped = [bn for bn in rig.names if bn not in set(mapping.values())]
+    if unmapped:
+        report.append(("INFO", f"{len(unmapped)} bones between mapped ones keyed at rest: {', '.join(unmapped[:6])}"
+                               + (" ..." if len(unmapped) > 6 else "")))
     # rig switches the transfer relies on (Rigify: FK on, limbs follow the torso), keyed in the
-    # new action so the rig's own settings stay untouched
+    # new action so the rig's own settings stay untouched; a rig saved in IK mode is switched here
     for bn, kv in switches.items():
         for prop, value in kv.items():
-            if prop in rig_obj.pose.bones[bn].keys():
+            pb = rig_obj.pose.bones[bn]
+            if prop in pb.keys():
+                if prop == "IK_FK" and float(pb[prop]) != value:
+                    report.append(("WARNING", f"{bn} was in IK mode; the new action keys it to FK ({prop} = {value:g})"))
                 bake.write_fcurve(cbag, f'pose.bones["{bn}"]["{prop}"]', 0, frames[[0, -1]],
                                   np.full(2, value, np.float32), bn)
-    # root translation: pose location is in the hips bone's rest frame (its parents stay at rest)
-    hb = rig_obj.data.bones[mapping["Hips"]]
-    head = np.array(hb.head_local)
-    R = np.array(hb.matrix_local)[:3, :3]
-    p = bake.to_blender(res.hips_pos)
-    delta = p - head
-    if root_motion == "OBJECT":
-        horiz = delta * np.array([1.0, 1.0, 0.0])
-        mw = np.array(rig_obj.matrix_world)
-        obj_loc = np.array(rig_obj.location) + horiz @ mw[:3, :3].T
-        for k in range(3):
-            bake.write_fcurve(cbag, "location", k, frames, obj_loc[:, k], "Object Transforms")
-        delta = delta - horiz
-    loc = delta @ R
-    for k in range(3):
-        bake.write_fcurve(cbag, f'pose.bones["{hb.name}"].location', k, frames, loc[:, k], hb.name)
+    _write_root(cbag, rig_obj, mapping["Hips"], bake.to_blender(res.hips_pos), frames, root_motion)
     new[RESULT_KEY] = json.dumps({"source_action": action.name, "rig": rig_obj.name, "map": mapping,
                                   "root_motion": root_motion, "clean_feet": bool(clean_feet),
                                   "scale": res.scale, "fps": fps, "start_frame": int(start),
+                                  "rig_tilt_deg": res.tilt, "rig_facing_deg": res.facing,
                                   "style": info.get("style"), "seed": info.get("seed")})
     new["dance_contacts"] = contacts.ravel().tolist()
+    new.use_fake_user = True
     bake.assign_action(rig_obj, new)
     if rig_obj.animation_data.action_slot is None or rig_obj.animation_data.action != new:
         rig_obj.animation_data.action = new
@@ -160,96 +182,26 @@ def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clea
     return new
 
 
-class DANCE_SYNTH_UL_bone_map(bpy.types.UIList):
-    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
-        row = layout.row(align=True)
-        row.label(text=item.source)
-        rig = context.scene.dance_synth.target_rig
-        if rig is not None and rig.type == "ARMATURE":
-            row.prop_search(item, "target", rig.data, "bones", text="")
-        else:
-            row.prop(item, "target", text="")
+def _write_root(cbag, rig_obj, hips_name, hips_world, frames, root_motion):
+    """Root translation from the hips head's world path (Blender axes): pose location in the hips
+    bone's rest frame (its parents stay at rest), in armature units; with root_motion OBJECT, the
+    horizontal part on the object instead, through its parents' transform."""
+    hb = rig_obj.data.bones[hips_name]
+    M = np.array(rig_obj.matrix_world)
+    Minv = np.linalg.inv(M)
+    head = np.array(hb.head_local)
+    Bl = np.array(hb.matrix_local)[:3, :3]
+    rest_world = M[:3, :3] @ head + M[:3, 3]
+    delta_world = hips_world - rest_world
+    if root_motion == "OBJECT":
+        horiz = delta_world * np.array([1.0, 1.0, 0.0])
+        chain = M @ np.linalg.inv(np.array(rig_obj.matrix_basis))     # parents x parent inverse
+        obj_loc = np.array(rig_obj.location) + horiz @ np.linalg.inv(chain[:3, :3]).T
+        for k in range(3):
+            bake.write_fcurve(cbag, "location", k, frames, obj_loc[:, k], "Object Transforms")
+        delta_world = delta_world - horiz
+    loc = (delta_world @ Minv[:3, :3].T) @ Bl                  # world offset -> armature -> bone rest frame
+    for k in range(3):
+        bake.write_fcurve(cbag, f'pose.bones["{hb.name}"].location', k, frames, loc[:, k], hb.name)
 
 
-class DANCE_SYNTH_OT_bone_map_detect(bpy.types.Operator):
-    """Fill the bone map from the target rig's bone names (preset, else fuzzy matching)"""
-    bl_idname = "dance_synth.bone_map_detect"
-    bl_label = "Detect Bone Map"
-    bl_options = {"REGISTER", "UNDO"}
-
-    def execute(self, context):
-        s = context.scene.dance_synth
-        if s.target_rig is None or s.target_rig.type != "ARMATURE":
-            self.report({"ERROR"}, "pick a target armature first")
-            return {"CANCELLED"}
-        name, mapping = bonemap.detect([b.name for b in s.target_rig.data.bones])
-        fill_settings(s, mapping, name)
-        missing = [j for j in bonemap.REQUIRED if j not in mapping]
-        self.report({"WARNING"} if missing else {"INFO"},
-                    f"Bone map: {name}" + (f"; map these by hand: {', '.join(missing)}" if missing else ""))
-        return {"FINISHED"}
-
-
-class DANCE_SYNTH_OT_bone_map_save(Guarded, bpy.types.Operator, ExportHelper):
-    """Save the bone map as a JSON file"""
-    bl_idname = "dance_synth.bone_map_save"
-    bl_label = "Save Bone Map"
-    filename_ext = ".json"
-    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
-
-    def run(self, context):
-        s = context.scene.dance_synth
-        bonemap.save_map_file(self.filepath, os.path.splitext(os.path.basename(self.filepath))[0],
-                              {it.source: it.target for it in s.bone_map})
-
-
-class DANCE_SYNTH_OT_bone_map_load(Guarded, bpy.types.Operator, ImportHelper):
-    """Load a bone map JSON file (a preset or one you saved)"""
-    bl_idname = "dance_synth.bone_map_load"
-    bl_label = "Load Bone Map"
-    bl_options = {"REGISTER", "UNDO"}
-    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
-
-    def run(self, context):
-        d = bonemap.load_map_file(self.filepath)
-        fill_settings(context.scene.dance_synth, d["map"], d["name"])
-
-
-class DANCE_SYNTH_OT_retarget(Guarded, bpy.types.Operator):
-    """Retarget the active dance take onto the target rig as a new action"""
-    bl_idname = "dance_synth.retarget"
-    bl_label = "Retarget"
-    bl_options = {"REGISTER", "UNDO"}
-
-    def run(self, context):
-        s = context.scene.dance_synth
-        if s.target_rig is None:
-            raise InputError("pick a target armature")
-        act = retarget(context, s.armature, s.target_rig, mapping_from_settings(s, s.target_rig),
-                       s.root_motion, s.foot_cleanup)
-        return f"Retargeted onto {s.target_rig.name}: {act.name}"
-
-
-class DANCE_SYNTH_PT_retarget(_DancePanel, bpy.types.Panel):
-    bl_label = "Retarget"
-    bl_idname = "DANCE_SYNTH_PT_retarget"
-    bl_options = {"DEFAULT_CLOSED"}
-
-    def draw(self, context):
-        s = context.scene.dance_synth
-        col = self.layout.column()
-        col.prop(s, "target_rig")
-        row = col.row(align=True)
-        row.operator("dance_synth.bone_map_detect", icon="BONE_DATA")
-        row.operator("dance_synth.bone_map_load", text="", icon="FILEBROWSER")
-        row.operator("dance_synth.bone_map_save", text="", icon="FILE_TICK")
-        if s.bone_map_preset:
-            col.label(text=f"Map: {s.bone_map_preset}")
-        col.template_list("DANCE_SYNTH_UL_bone_map", "", s, "bone_map", s, "bone_map_index", rows=6)
-        col.prop(s, "root_motion")
-        col.prop(s, "foot_cleanup")
-        col.operator("dance_synth.retarget", icon="ARMATURE_DATA")
-
-
-classes = (DANCE_SYNTH_UL_bone_map, DANCE_SYNTH_OT_bone_map_detect, DANCE_SYNTH_OT_bone_map_save,
-           DANCE_SYNTH_OT_bone_map_load, DANCE_SYNTH_OT_retarget, DANCE_SYNTH_PT_retarget)

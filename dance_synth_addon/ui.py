@@ -109,5 +109,48 @@ class DANCE_SYNTH_PT_graph_melody(bpy.types.Panel):
         draw_melody(self.layout, context)
 
 
+class DANCE_SYNTH_UL_bone_map(bpy.types.UIList):
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
+        row = layout.row(align=True)
+        row.label(text=item.source)
+        rig = context.scene.dance_synth.target_rig
+        if rig is not None and rig.type == "ARMATURE":
+            row.prop_search(item, "target", rig.data, "bones", text="")
+        else:
+            row.prop(item, "target", text="")
+
+
+class DANCE_SYNTH_PT_retarget(_DancePanel, bpy.types.Panel):
+    bl_label = "Retarget"
+    bl_idname = "DANCE_SYNTH_PT_retarget"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.dance_synth
+        col = self.layout.column()
+        col.prop(s, "target_rig")
+        row = col.row(align=True)
+        row.operator("dance_synth.bone_map_detect", icon="BONE_DATA")
+        row.operator("dance_synth.bone_map_load", text="", icon="FILEBROWSER")
+        row.operator("dance_synth.bone_map_save", text="", icon="FILE_TICK")
+        if s.bone_map_preset:
+            col.label(text=f"Map: {s.bone_map_preset}")
+        for level, msg in _report_lines(s):      # what Detect / Retarget found: warnings stay visible
+            col.label(text=msg, icon="ERROR" if level == "WARNING" else "INFO")
+        col.template_list("DANCE_SYNTH_UL_bone_map", "", s, "bone_map", s, "bone_map_index", rows=6)
+        col.prop(s, "root_motion")
+        col.prop(s, "foot_cleanup")
+        col.operator("dance_synth.retarget", icon="ARMATURE_DATA")
+
+
+def _report_lines(s):
+    import json
+    try:
+        lines = json.loads(s.retarget_report or "[]")
+    except ValueError:
+        return []
+    return [(lv, m) for lv, m in lines if isinstance(m, str)][:8]
+
+
 classes = (DANCE_SYNTH_PT_source, DANCE_SYNTH_PT_melody, DANCE_SYNTH_PT_dance, DANCE_SYNTH_PT_generate,
-           DANCE_SYNTH_PT_graph_melody)
+           DANCE_SYNTH_UL_bone_map, DANCE_SYNTH_PT_retarget, DANCE_SYNTH_PT_graph_melody)

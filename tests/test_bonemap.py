@@ -10,14 +10,40 @@ from dance_synth_addon.core.errors import InputError
 
 def test_rigify_preset_detected_with_its_extras():
     p = bonemap.load_presets()["rigify"]
-    names = list(p["map"].values()) + list(p["properties"]) + ["root", "hips", "MCH-thigh_parent.L"]
+    first = [v if isinstance(v, str) else v[0] for v in p["map"].values()]
+    names = first + list(p["properties"]) + ["root", "hips", "MCH-thigh_parent.L"]
     names += [v for v in p["parents"].values()]
     preset, mapping = bonemap.detect(names)
-    assert preset == "rigify" and mapping["LeftArm"] == "upper_arm_fk.L"
+    assert preset == "rigify" and mapping["LeftArm"] == "upper_arm_fk.L" and mapping["LeftToe"] == "toe_fk.L"
     props, parents = bonemap.rig_extras(names)
     assert props["upper_arm_parent.L"]["IK_FK"] == 1.0 and parents["thigh_fk.L"] == "torso"
     # a rig without those bones gets none of it
     assert bonemap.rig_extras(["Hips", "Spine", "LeftArm"]) == ({}, {})
+    # older Rigify (2.9x): FK toes named toe.L / toe.R, and one switch bone missing: the rest stays
+    old = [("toe.L" if n == "toe_fk.L" else "toe.R" if n == "toe_fk.R" else n) for n in names
+           if n != "thigh_parent.R"]
+    preset, mapping = bonemap.detect(old)
+    assert preset == "rigify" and mapping["LeftToe"] == "toe.L" and mapping["RightToe"] == "toe.R"
+    props, parents = bonemap.rig_extras(old)
+    assert props["thigh_parent.L"]["IK_FK"] == 1.0 and "thigh_parent.R" not in props
+    assert parents["toe.L"] == "foot_fk.L"
+
+
+def test_lafan_style_names_pick_the_lafan_preset_and_cmu_its_own():
+    body = ["Hips", "Neck", "Head"] + [s + n for s in ("Left", "Right")
+                                       for n in ("Shoulder", "Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot")]
+    lafan = body + ["Spine", "Spine1", "Spine2", "Spine3", "Neck1", "LeftToeBase", "RightToeBase"]
+    preset, mapping = bonemap.detect(lafan)
+    assert preset == "lafan" and mapping["Chest"] == "Spine3" and mapping["LeftToe"] == "LeftToeBase"
+    cmu = body + ["LowerBack", "Spine", "Spine1", "Neck1", "LeftToeBase", "RightToeBase"]
+    assert bonemap.detect(cmu)[0] == "cmu_bvh"
+
+
+def test_report_warns_on_anything_unmapped_or_guessed():
+    lines = bonemap.report("fuzzy", {"Hips": "pelvis"}, ["pelvis"])
+    assert all(lv == "WARNING" for lv, _ in lines) and any("by hand" in m for _, m in lines)
+    full = {j: j for j in bonemap.JOINT_NAMES}
+    assert bonemap.report("lafan", full, list(full)) == [("INFO", "bone map lafan: all 21 dance joints mapped")]
 
 
 @pytest.mark.parametrize("bad", [{"properties": {"b": {"x": "on"}}}, {"properties": ["x"]}, {"parents": {"a": 3}}])

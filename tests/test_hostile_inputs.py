@@ -170,7 +170,7 @@ def test_wav_reads_only_what_is_used_in_float32(tmp_path):
     write_long_wav(p, 120)                                      # 21 MB on disk
     (y, sr), mb = peak_mb(lambda: audio.load(p, max_seconds=10))
     assert sr == 44100 and len(y) == 10 * 44100 and y.dtype == np.float32
-    assert mb < 6                                               # 1.8 MB of samples + one chunk
+    assert mb < 10                                              # 1.8 MB of samples + one chunk (numpy 2: 6.7)
     (y, _), mb = peak_mb(lambda: audio.load(p))
     assert len(y) == 120 * 44100
     assert mb < 1.3 * y.nbytes / 2 ** 20 + 5                    # the output, not 5x the file

@@ -106,3 +106,13 @@ def test_cross_is_numpys_cross_bit_for_bit():
     a, b = rng.normal(size=(50, 7, 3)), rng.normal(size=(50, 7, 3))
     assert np.array_equal(quat.cross(a, b), np.cross(a, b))
     assert np.array_equal(quat.cross(a[:, 0], np.array([1.0, -2.0, 0.5])), np.cross(a[:, 0], [1.0, -2.0, 0.5]))
+
+
+def test_axis_angle_matches_scipy():
+    q = rand_q(50)
+    angle, axis = quat.to_axis_angle(q)
+    rv = to_scipy(q).as_rotvec()
+    assert np.allclose(angle, np.linalg.norm(rv, axis=-1), atol=1e-9)
+    assert np.allclose(axis * angle[:, None], rv, atol=1e-9)
+    a0, x0 = quat.to_axis_angle(quat.identity((2,)))
+    assert np.allclose(a0, 0) and np.allclose(x0, [0, 1, 0])

@@ -50,8 +50,9 @@ def load_map_file(path):
     bad = [k for k in d["map"] if k not in JOINT_NAMES]
     if bad:
         raise InputError(f"{path}: unknown dance joints {bad[:5]}; valid: {', '.join(JOINT_NAMES)}")
-    if not all(isinstance(v, str) for v in d["map"].values()):
-        raise InputError(f"{path}: rig bone names must be strings")
+    if not all(isinstance(v, str) or (isinstance(v, list) and v and all(isinstance(x, str) for x in v))
+               for v in d["map"].values()):
+        raise InputError(f"{path}: rig bone names must be strings (or, in a preset, lists of alternatives)")
     props = d.setdefault("properties", {})
     if not isinstance(props, dict) or not all(
             isinstance(b, str) and isinstance(kv, dict) and all(isinstance(k, str) and isinstance(v, (int, float))
@@ -111,36 +112,71 @@ def fuzzy_map(bone_names):
     return out
 
 
+def resolve(preset_map, bone_names):
+    """A preset's map on one rig: each dance joint -> the first of its names (a name, or a list of
+    alternatives across rig versions: toe_fk.L / toe.L) that the rig has; joints it lacks are left out."""
+    names = set(bone_names)
+    out = {}
+    for j, v in preset_map.items():
+        hit = next((b for b in ([v] if isinstance(v, str) else v) if b in names), None)
+        if hit is not None:
+            out[j] = hit
+    return out
+
+
 def rig_extras(bone_names, presets=None):
-    """What a preset knows about a rig beyond names, for every preset whose bones all exist in it:
-    custom properties the retarget keys (Rigify's IK/FK switch) and the bone each control follows
-    when constraints, not the hierarchy, move it. -> ({bone: {property: value}}, {bone: parent})"""
+    """What the presets know about a rig beyond names: custom properties the retarget keys (Rigify's
+    IK/FK switch) and the bone each control follows when constraints, not the hierarchy, move it.
+    Taken from every preset that maps this rig's required bones, entry by entry for the bones the rig
+    has (an older rig missing one control keeps the others' settings).
+    -> ({bone: {property: value}}, {bone: parent})"""
     names = set(bone_names)
     props, parents = {}, {}
     for p in (presets or load_presets()).values():
-        pp, pa = p.get("properties") or {}, p.get("parents") or {}
-        if (pp or pa) and all(b in names for b in pp) and all(b in names and v in names for b, v in pa.items()):
-            for b, kv in pp.items():
+        if not all(j in resolve(p["map"], names) for j in REQUIRED):
+            continue
+        for b, kv in (p.get("properties") or {}).items():
+            if b in names:
                 props.setdefault(b, {}).update(kv)
-            parents.update(pa)
+        for b, v in (p.get("parents") or {}).items():
+            b, v = resolve({0: b}, names).get(0), resolve({0: v}, names).get(0)
+            if b is not None and v is not None:
+                parents[b] = v
     return props, parents
 
 
 def detect(bone_names, presets=None):
-    """-> (preset name or 'fuzzy', mapping): the preset whose rig names are most present."""
+    """-> (preset name or 'fuzzy', mapping): of the presets whose required bones the rig all has, the
+    one that maps most dance joints (ties: the one whose names are most present); else fuzzy matching."""
     presets = presets or load_presets()
-    names = set(bone_names)
-    best, score = None, 0.0
+    best, score = None, (0, 0.0)
     for pname, p in presets.items():
-        req = [p["map"][j] for j in REQUIRED if j in p["map"]]
-        if len(req) < len(REQUIRED):
+        m = resolve(p["map"], bone_names)
+        if not all(j in m for j in REQUIRED):
             continue
-        s = sum(v in names for v in p["map"].values()) / len(p["map"])
-        if all(v in names for v in req) and s > score:
+        s = (len(m), len(m) / max(1, len(p["map"])))
+        if s > score:
             best, score = pname, s
     if best is not None:
-        return best, {k: v for k, v in presets[best]["map"].items() if v in names}
+        return best, resolve(presets[best]["map"], bone_names)
     return "fuzzy", fuzzy_map(bone_names)
+
+
+def report(preset_name, mapping, bone_names):
+    """What the animator must know about a detected map: [(level, message)], level "WARNING" for
+    anything unmapped or guessed, "INFO" otherwise."""
+    out = []
+    missing = [j for j in REQUIRED if j not in mapping]
+    if missing:
+        out.append(("WARNING", f"map these by hand: {', '.join(missing)}"))
+    optional = [j for j in JOINT_NAMES if j not in REQUIRED and j not in mapping]
+    if optional:
+        out.append(("WARNING", f"not mapped (they will follow their parents): {', '.join(optional)}"))
+    if preset_name == "fuzzy":
+        out.append(("WARNING", "no preset matches this rig: the map is guessed from bone names; check it"))
+    if not out:
+        out.append(("INFO", f"bone map {preset_name}: all {len(JOINT_NAMES)} dance joints mapped"))
+    return out
 
 
 def check(mapping, bone_names):

@@ -81,6 +81,15 @@ def log(q):
     return k * q[..., 1:]
 
 
+def to_axis_angle(q):
+    """Unit quaternions (..., 4) -> (angle (...,) in [0, pi], unit axis (..., 3)); the axis of a zero
+    rotation is +Y (Blender's default for AXIS_ANGLE)."""
+    v = log(q)
+    angle = np.linalg.norm(v, axis=-1)
+    axis = np.where(angle[..., None] > 1e-9, v / np.maximum(angle[..., None], 1e-9), np.array([0.0, 1.0, 0.0]))
+    return angle, axis
+
+
 _AXES = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]), "Z": np.array([0, 0, 1.0])}
 
 

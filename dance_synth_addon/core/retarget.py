@@ -1,13 +1,19 @@
 """Rest-pose aware retargeting math (no bpy): a Motion on the dance skeleton -> bone-space
 rotations and root translation for any target rig, described by its rest pose.
 
-Everything runs in core's frame (Y up). For each mapped target bone b (dance joint j):
+The rig comes in world space (the armature object's transform and parents applied, so FBX's 90
+degree rotation and 0.01 scale, glTF's parent empties are part of it), in core's axes (Y up).
+rig_frame() reads its own up and facing from its rest pose (feet to head, left to right hip), the
+rig is turned into that frame, where it stands Y up facing +Z as the dance skeleton does, and
+everything below runs there. For each mapped target bone b (dance joint j):
   Q_b  = shortest rotation taking j's rest bone direction to b's rest bone direction
   W_b  = G_j(t) * Q_b^-1            (b's world rotation relative to its rest)
   basis_b = B_b^-1 * (W_parent^-1 W_b) * B_b   (B_b: b's rest orientation)
 so each target bone points where its dance bone points, whatever the rig's rest pose (T or A).
-Unmapped bones keep their rest pose relative to their parent. Root translation is scaled by
-the ratio of leg lengths.
+Unmapped bones (Spine1..3 between mapped Spine and Chest, say) keep their rest pose relative to
+their parent: the dance's bend lands on the mapped bones, and the new action keys the unmapped
+ones at rest so whatever pose the file had does not remain. Root translation is scaled by the
+ratio of leg lengths; the hips path comes back in world space.
 """
 from dataclasses import dataclass
 
@@ -43,6 +49,12 @@ class TargetRig:
         new = {o: k for k, o in enumerate(idx)}
         parents = np.array([new[int(self.parents[o])] if self.parents[o] >= 0 else -1 for o in idx])
         return TargetRig([self.names[o] for o in idx], parents, self.heads[idx], self.tails[idx], self.rest[idx])
+
+    def rotated(self, q):
+        """The same rig turned by quaternion q about the origin."""
+        R = quat.to_matrix(q)
+        return TargetRig(list(self.names), self.parents.copy(), self.heads @ R.T, self.tails @ R.T,
+                         np.einsum("ij,njk->nik", R, self.rest))
 
     def rest_relative_skeleton(self):
         """The rig as a core Skeleton whose local rotations are rotations relative to the rest pose
@@ -92,6 +104,45 @@ def alignments(skel, rig, mapping):
     return out
 
 
+def _unit(v):
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-12 else v
+
+
+def body_axes(up_from, up_to, left, right):
+    """(up, forward) unit vectors of a body: up from `up_from` (feet) to `up_to` (head), forward
+    perpendicular to it and to the left-to-right line (core's convention: a body facing +Z with
+    Y up has its left side at +X)."""
+    up = _unit(np.asarray(up_to, float) - np.asarray(up_from, float))
+    lat = np.asarray(left, float) - np.asarray(right, float)
+    lat = _unit(lat - up * (lat @ up))
+    return up, np.cross(lat, up)
+
+
+def rig_frame(rig, mapping):
+    """The rotation taking core's body frame (Y up, facing +Z) to the rig's rest frame, read off its
+    rest pose: up from the midpoint of the feet to the head (or neck, chest), facing from the
+    left-to-right line of the hips and shoulders. -> (quaternion, up tilt from core's +Y in degrees,
+    facing in degrees about up, 0 = +Z)."""
+    def head(j):
+        return rig.heads[rig.index(mapping[j])]
+    top = next((head(j) for j in ("Head", "Neck", "Chest") if j in mapping), None)
+    if top is None:
+        top = (head("LeftHand") + head("RightHand")) / 2     # only limbs mapped: hands are still above the feet
+    feet = (head("LeftFoot") + head("RightFoot")) / 2
+    lat_l = head("LeftUpLeg") + (head("LeftArm") if "LeftArm" in mapping else head("LeftUpLeg"))
+    lat_r = head("RightUpLeg") + (head("RightArm") if "RightArm" in mapping else head("RightUpLeg"))
+    up, fwd = body_axes(feet, top, lat_l, lat_r)
+    if np.linalg.norm(up) < 0.5 or np.linalg.norm(fwd) < 0.5:
+        return quat.identity(), 0.0, 0.0
+    # the rotation whose columns are the rig's left, up, forward: core's X, Y, Z go there
+    R = np.column_stack([np.cross(up, fwd), up, fwd])
+    q = quat.normalize(quat.from_matrix(R))
+    tilt = float(np.degrees(np.arccos(np.clip(up[1], -1.0, 1.0))))
+    facing = float(np.degrees(np.arctan2(fwd[0], fwd[2])))
+    return q, tilt, facing
+
+
 def rig_floor(rig, mapping):
     """Height of the rig's soles in its rest pose: the lowest foot/toe head or toe tail."""
     ys = []
@@ -111,15 +162,30 @@ def leg_length(rig, mapping, side="Left"):
 @dataclass
 class RetargetResult:
     basis: np.ndarray        # (T, N, 4) bone-space rotations of every target bone
-    world: np.ndarray        # (T, N, 4) rotations relative to rest (core frame)
-    hips_pos: np.ndarray     # (T, 3) target hips head position, armature space (core frame)
+    world: np.ndarray        # (T, N, 4) rotations relative to rest, in the rig's own frame
+    hips_pos: np.ndarray     # (T, 3) target hips head position, world space (core axes)
     hips: int                # index of the target hips bone
     scale: float             # target leg length / dance leg length
-    floor: float             # the target's floor height (core y)
+    floor: float             # the target's floor height in its own frame (y)
+    frame: np.ndarray = None  # (4,) rig_frame's rotation: the rig's own frame -> world
+    tilt: float = 0.0        # the rig's up, degrees from world up
+    facing: float = 0.0      # the rig's rest facing, degrees about up (0 = core +Z)
 
 
 def retarget(skel, local_rot, root_pos, rig, mapping, contacts=None, clean_feet=False):
-    """Dance motion -> RetargetResult for `rig`. mapping: dance joint -> target bone name."""
+    """Dance motion -> RetargetResult for `rig` (world space, core axes). mapping: dance joint ->
+    target bone name. The dance starts where the rig stands and faces where it faces."""
+    A, tilt, facing = rig_frame(rig, mapping)
+    origin = rig.heads[rig.index(mapping["Hips"])].copy()
+    own = TargetRig(rig.names, rig.parents, rig.heads - origin, rig.tails - origin, rig.rest).rotated(quat.inv(A))
+    res = _retarget_upright(skel, local_rot, root_pos, own, mapping, contacts, clean_feet)
+    res.hips_pos = quat.rotate(A[None], res.hips_pos) + origin
+    res.frame, res.tilt, res.facing = A, tilt, facing
+    return res
+
+
+def _retarget_upright(skel, local_rot, root_pos, rig, mapping, contacts, clean_feet):
+    """retarget() for a rig standing Y up and facing +Z (its own frame)."""
     T = local_rot.shape[0]
     N = len(rig.names)
     _, G = fk(skel, local_rot, root_pos)
@@ -177,10 +243,14 @@ def _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor):
 
 
 def world_positions(rig, result):
-    """Target bone head positions (T, N, 3) in armature space (core frame), from a result."""
-    rs = rig.rest_relative_skeleton()
+    """Target bone head positions (T, N, 3) in world space (core axes), from a result; rig as
+    given to retarget()."""
+    A = quat.identity() if result.frame is None else result.frame
+    own = rig.rotated(quat.inv(A))
+    rs = own.rest_relative_skeleton()
     local = np.zeros_like(result.world)
-    for i, p in enumerate(rig.parents):
+    for i, p in enumerate(own.parents):
         local[:, i] = result.world[:, i] if p < 0 else quat.mul(quat.inv(result.world[:, p]), result.world[:, i])
-    root = result.hips_pos - rs.rest_positions()[result.hips]
-    return fk(rs, local, root)[0]
+    hips_own = quat.rotate(quat.inv(A)[None], result.hips_pos)
+    root = hips_own - rs.rest_positions()[result.hips]
+    return quat.rotate(A[None, None], fk(rs, local, root)[0])

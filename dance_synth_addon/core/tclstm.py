@@ -25,12 +25,13 @@ power-of-two scalings and the biases folded where that saves a call:
 - all buffers and their views are made once per batch (init_state), so a step allocates little;
   each block writes its successor's input buffer (input + residual), so the residual stream is
   never copied into the deferred blocks' rings;
-- per-call overhead counts at ~105 calls a step (41 us a step at tiny widths, where the products
-  cost nothing): np.dot into a contiguous buffer costs 1.3 us less than np.matmul (ufunc
-  dispatch), an operation with a same-shape constant array 0.25-0.5 us less than with a scalar,
-  and a positional output 60 ns less than out=, so the step uses those (the state holds the
-  constants).
+- per-call overhead counts (about 105 calls a step): np.dot into a contiguous buffer is cheaper
+  than np.matmul's ufunc dispatch, and an operation with a same-shape constant array cheaper than
+  with a scalar, so the step uses those (the state holds the constants); outputs are positional
+  except for np.maximum / np.minimum, where numpy 2.4 deprecates that.
 """
+from collections import namedtuple
+
 import numpy as np
 
 # the step's ufuncs, bound once and given their output positionally (see the module docstring)
@@ -87,6 +88,25 @@ class _Conv:
 
 class _Stream:
     """The streaming state of a batch: rings, LSTM state, work buffers and their views."""
+
+
+# One LSTM layer's views of its [o, i, f, g | c] buffer (B, 5H): all four gates, o, the three logistic
+# ones, [i, f], [g, c], g, and the cell state c
+_Gates = namedtuple("_Gates", ["all4", "o", "ofi", "i_f", "g_c", "g", "c"])
+
+# One residual block's streaming step: its weights, buffers and views. A named tuple, so the step
+# unpacks it positionally (as fast as a plain tuple) while everything else reads it by name.
+_Block = namedtuple("_Block", [
+    "w",        # the taps multiplied now: (ch, 4ch) both taps, or (ch, 2ch) the current one (deferred)
+    "p", "p_now",   # that product's buffer, and its current-tap half
+    "z", "za", "zb",   # the block's gate pre-activations (B, 2ch) in the shared accumulator, and halves
+    "g",        # the gate output (B, ch), a slice of the skip input
+    "res_w",    # residual weights (ch, ch), None for the last block
+    "d",        # dilation
+    "defer",    # deferred past tap: (last d inputs (d B, ch), w_past, product, by frame, ring slots) or None
+    "past",     # non-deferred: the ring slot views the past-tap half is copied into, else None
+    "next_in", "n_next",   # the next block's input buffers and their count
+])
 
 
 class TCLSTM:
@@ -197,8 +217,8 @@ class TCLSTM:
         out = _dot(zh, self.head_w)
         Dc = self.Dc
         ls = out[..., Dc:2 * Dc]
-        _max(ls, self.ls_min if ls_min is None else ls_min, ls)
-        _min(ls, self.ls_max if ls_max is None else ls_max, ls)
+        _max(ls, self.ls_min if ls_min is None else ls_min, out=ls)
+        _min(ls, self.ls_max if ls_max is None else ls_max, out=ls)
         return out[..., :Dc], ls, out[..., 2 * Dc:]
 
     def _lstm_layers(self, s):
@@ -269,16 +289,18 @@ class TCLSTM:
             zb = s.acc[:, cols]
             res_w = self.res_w[b] if b < nb - 1 else None
             nxt = (list(ins[b + 1]), len(ins[b + 1])) if b < nb - 1 else (None, 1)   # block b+1's input buffers
-            common = (zb, zb[:, :ch], zb[:, ch:], s.gates[:, b * ch:(b + 1) * ch], res_w, d)
+            common = dict(z=zb, za=zb[:, :ch], zb=zb[:, ch:], g=s.gates[:, b * ch:(b + 1) * ch], res_w=res_w, d=d,
+                          next_in=nxt[0], n_next=nxt[1])
             if self.w_past[b] is None:   # both taps in one product, the past one into its slot
                 past = [s.R[k][:, cols] for k in range(S)]
-                s.blocks.append((self.dil[b].wall, s.p, s.p_now) + common + (None, past) + nxt)
+                s.blocks.append(_Block(w=self.dil[b].wall, p=s.p, p_now=s.p_now, defer=None, past=past, **common))
             else:                        # the last d inputs, by the past tap every d frames
                 prod = np.zeros((d * B, 2 * ch), np.float32)
                 # the slots of frames t+1 .. t+d, for t + 1 a multiple of d (d divides S: no wrap)
                 dest = [s.R[a:a + d, :, cols] for a in range(0, S, d)]
                 defer = (ins[b].reshape(d * B, ch), self.w_past[b], prod, prod.reshape(d, B, 2 * ch), dest)
-                s.blocks.append((self.w_now[b], s.p_now_only, s.p_now_only) + common + (defer, None) + nxt)
+                s.blocks.append(_Block(w=self.w_now[b], p=s.p_now_only, p_now=s.p_now_only, defer=defer, past=None,
+                                       **common))
         s.first_in = (list(ins[0]), len(ins[0]))
         L = len(self.lstm)
         s.z = np.zeros((B, self.h_at[-1] + H), np.float32)
@@ -291,8 +313,8 @@ class TCLSTM:
         s.head_in = s.z[:, self.h_at[-1] - 1:]
         # per layer [o, i, f, g | c]: the gates, then the cell state
         s.gc = [np.zeros((B, 5 * H), np.float32) for _ in range(L)]
-        s.gv = [(g[:, :4 * H], g[:, :H], g[:, :3 * H], g[:, H:3 * H], g[:, 3 * H:], g[:, 3 * H:4 * H], g[:, 4 * H:])
-                for g in s.gc]
+        s.gv = [_Gates(all4=g[:, :4 * H], o=g[:, :H], ofi=g[:, :3 * H], i_f=g[:, H:3 * H], g_c=g[:, 3 * H:],
+                       g=g[:, 3 * H:4 * H], c=g[:, 4 * H:]) for g in s.gc]
         # constants of the step's elementwise operations (see the module docstring)
         s.zeros_h1, s.zeros_ch, s.zeros_m = np.zeros_like(s.h1), np.zeros((B, ch), np.float32), np.zeros_like(s.m)
         s.ones_ch = np.ones((B, ch), np.float32)
@@ -301,7 +323,7 @@ class TCLSTM:
         s.ls_min, s.ls_max = (np.full((B, self.Dc), v, np.float32) for v in (self.ls_min, self.ls_max))
         # m and the gates are slices of rows: contiguous for one take only, which np.dot's out requires
         s.skip_product = np.dot if s.m.flags.c_contiguous else np.matmul
-        s.gate_product = np.dot if s.gv[0][0].flags.c_contiguous else np.matmul
+        s.gate_product = np.dot if s.gv[0].all4.flags.c_contiguous else np.matmul
         return s
 
     def step(self, s, x, cond_t):
@@ -313,7 +335,7 @@ class TCLSTM:
             x = x.astype(np.float32)
         h1 = s.h1
         self.in1.step(s.in_rings[0], t, x, h1)
-        _max(h1, s.zeros_h1, h1)
+        _max(h1, s.zeros_h1, out=h1)
         S = s.R.shape[0]
         _add(s.R[t % S], cond_t, s.acc)
         r, ones_ch = s.r, s.ones_ch
@@ -322,7 +344,7 @@ class TCLSTM:
         inputs, n_in = s.first_in
         h = inputs[t % n_in]
         self.in2.step(s.in_rings[1], t, h1, h)
-        _max(h, s.zeros_ch, h)
+        _max(h, s.zeros_ch, out=h)
         for w, p, p_now, z, za, zb, g, res_w, d, defer, past, next_in, n_next in s.blocks:
             _dot(h, w, p)
             _add(z, p_now, z)
@@ -341,7 +363,7 @@ class TCLSTM:
                 _add(h, r, nxt)
                 h = nxt
         s.skip_product(s.gates, self.skip_w, s.m)
-        _max(s.m, s.zeros_m, s.m)
+        _max(s.m, s.zeros_m, out=s.m)
         self._lstm_layers(s)
         s.t = t + 1
         return self._head(s.head_in, s.ls_min, s.ls_max)
