@@ -45,13 +45,13 @@ def test_baked_armature_matches_core_fk(addon, fps):
 
 
 def test_load_audio_writes_the_core_melody_line(addon):
-    from dance_synth_addon import melody_curve
+    from dance_synth_addon import bake, melody_curve
     from dance_synth_addon.core import audio, melody, synth
     assert bpy.ops.dance_synth.load_audio(filepath=EXAMPLE_WAV) == {"FINISHED"}
     sc = bpy.context.scene
     strips = sc.sequence_editor.strips
     assert len(strips) == 1 and strips[0].type == "SOUND"
-    fps = sc.render.fps / sc.render.fps_base
+    fps = bake.scene_fps(sc)
     y, sr = audio.load(EXAMPLE_WAV)
     assert sc.frame_end - sc.frame_start + 1 == round(len(y) / sr * fps)
     model = synth.load_model()

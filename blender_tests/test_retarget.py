@@ -96,7 +96,7 @@ def measure(arm, rig, act):
         toes = [np.array(rig.matrix_world @ rig.pose.bones[mp[n]].tail) for n in ("LeftToe", "RightToe") if n in mp]
         low.append(min(p[2] for p in feet + toes))
     ankles = np.array(ankles)                       # (T, 2, 3)
-    fps = ctx.scene.render.fps / ctx.scene.render.fps_base
+    fps = bake.scene_fps(ctx.scene)
     v = np.linalg.norm(np.diff(ankles[:, :, :2], axis=0), axis=-1) * fps
     c = contacts[1:] > 0.5
     def err(joints, centred):

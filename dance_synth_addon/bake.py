@@ -19,6 +19,11 @@ ACTION_KEY = "dance_synth"
 _LINEAR = None
 
 
+def scene_fps(scene):
+    """The scene's frame rate in frames per second (fps / fps_base): the one place it is computed."""
+    return scene.render.fps / scene.render.fps_base
+
+
 def to_blender(v):
     """(..., 3) core vectors -> Blender."""
     return np.asarray(v) @ CORE_TO_BLENDER.T
@@ -163,7 +168,7 @@ def bake_motion(context, arm_obj, motion, start_frame=None, assign=True):
     skel = skeleton_of(arm_obj)
     if skel is None:
         raise ValueError(f"{arm_obj.name} is not a dance_synth armature")
-    fps = scene.render.fps / scene.render.fps_base
+    fps = scene_fps(scene)
     start = scene.frame_start if start_frame is None else start_frame
     rot, root, contacts = retime.resample(motion.local_rot, motion.root_pos, motion.fps, fps, motion.contacts)
     n = rot.shape[0]

@@ -1,9 +1,11 @@
-"""`blender -b [file.blend] -c dance_synth generate ...`: the headless job (register_cli_command).
+"""`blender -b -c dance_synth generate ...`: the headless job (register_cli_command).
 
-Same verbs as `python -m dance_synth_addon.core`, plus --rig (retarget onto an armature of
-the open file), --render out.mp4 (--engine, --resolution, --frames for PNG stills) and --save out.blend.
+Same verbs as `python -m dance_synth_addon.core`, plus --blend (the file to open first, e.g. one
+holding the animator's character), --rig NAME (retarget onto that armature of the file), --render
+out.mp4 or a folder/ for PNG frames (--engine, --resolution) and --save out.blend.
 """
 import argparse
+import json
 import os
 import sys
 
@@ -21,6 +23,7 @@ def build_parser():
     sub = ap.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("generate")
     add_generate_args(g)
+    g.add_argument("--blend", help="open this .blend first (it is an input: never overwritten)")
     g.add_argument("--rig", help="retarget onto this armature object of the open .blend")
     g.add_argument("--root-motion", choices=("bone", "object"), default="bone")
     g.add_argument("--render", help="out.mp4 (video with the song), or a folder/ for PNG frames")
@@ -46,11 +49,20 @@ def run(argv, log=print):
         log(f"error: --resolution must look like 1280x720, got {args.resolution!r}")
         return 2
     try:
+        if args.blend:
+            path = os.path.abspath(args.blend)
+            if not os.path.isfile(path):
+                raise DanceSynthError(f"{args.blend}: no such .blend file")
+            try:
+                bpy.ops.wm.open_mainfile(filepath=path)
+            except RuntimeError as e:
+                raise DanceSynthError(f"{args.blend}: cannot open ({e})") from None
+            context = bpy.context
         scene = context.scene
         video = bool(args.render) and args.render.lower().endswith((".mp4", ".mkv", ".mov"))
         bvh_paths = out_paths(args.out, args.takes, args.take)
         outs = [("--out", q) for q in bvh_paths] + [("--save", args.save)] + ([("--render", args.render)] if video else [])
-        outputs.check(outs, input_paths(args) + ([bpy.data.filepath] if bpy.data.filepath else []))
+        outputs.check(outs, input_paths(args) + [p for p in (args.blend, bpy.data.filepath) if p])
         if args.weights:
             synth.load_model(args.weights)
         use_melody = True
@@ -86,7 +98,10 @@ def run(argv, log=print):
         log(f"generated {len(actions)} take(s) on {arm.name}: {', '.join(a.name for a in actions)}")
         if rig is not None:
             from . import retarget
-            act = retarget.retarget(context, arm, rig, root_motion=args.root_motion.upper())
+            lines = []
+            act = retarget.retarget(context, arm, rig, root_motion=args.root_motion.upper(), report=lines)
+            for level, msg in lines:
+                log(f"{level.lower()}: {msg}")
             log(f"retargeted onto {rig.name}: action {act.name}")
         if args.out:
             from . import bake
@@ -96,9 +111,17 @@ def run(argv, log=print):
                 log(f"wrote {path}")
         if args.render:
             from . import render
-            render.setup_stage(context, arm, (w, h), ENGINES[args.engine])
-            os.makedirs(os.path.dirname(os.path.abspath(args.render)) or ".", exist_ok=True)
-            render.render(context, os.path.abspath(args.render), video=video)
+            subject, bone = arm, None
+            if rig is not None:       # the character dances: the dance armature and its body stay out of the frame
+                subject, bone = rig, json.loads(act[retarget.RESULT_KEY])["map"]["Hips"]
+                for o in [arm] + list(arm.children):
+                    o.hide_render = True
+            render.setup_stage(context, subject, (w, h), ENGINES[args.engine], follow_bone=bone)
+            target = os.path.abspath(args.render)
+            if not video and args.render.endswith(("/", os.sep)):
+                target += os.sep            # a folder of frames (abspath drops the slash)
+            os.makedirs(os.path.dirname(target) or ".", exist_ok=True)
+            render.render(context, target, video=video)
             log(f"rendered {args.render}")
         if args.save:
             os.makedirs(os.path.dirname(os.path.abspath(args.save)) or ".", exist_ok=True)

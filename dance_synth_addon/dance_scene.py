@@ -11,12 +11,9 @@ import bpy
 import numpy as np
 
 from . import bake, melody_curve
+from .bake import scene_fps
 from .core import audio, melody, midi, synth
 from .core.errors import InputError
-
-
-def scene_fps(scene):
-    return scene.render.fps / scene.render.fps_base
 
 
 def _set_range(scene, seconds):

@@ -4,6 +4,7 @@ import bpy
 import numpy as np
 from bpy_extras.anim_utils import action_ensure_channelbag_for_slot
 
+from . import bake
 from .core.errors import MelodyError
 
 PROP = "dance_melody"
@@ -68,7 +69,7 @@ def write_keys(fc, keys):
 
 def write_line(scene, line, start_frame=None, line_fps=None):
     """Write a melody line (one value per model frame at line_fps) as one key per scene frame."""
-    scene_fps = scene.render.fps / scene.render.fps_base
+    scene_fps = bake.scene_fps(scene)
     start = scene.frame_start if start_frame is None else start_frame
     line = np.asarray(line, dtype=np.float64)
     line_fps = line_fps or scene_fps
@@ -86,7 +87,7 @@ def sample(scene, n_frames, fps, start_frame=None):
     fc = find_fcurve(scene)
     if fc is None or len(fc.keyframe_points) == 0:
         raise MelodyError("the melody curve has no keys: load audio or MIDI, apply a preset, or draw one")
-    scene_fps = scene.render.fps / scene.render.fps_base
+    scene_fps = bake.scene_fps(scene)
     start = scene.frame_start if start_frame is None else start_frame
     frames = start + np.arange(n_frames) / fps * scene_fps
     vals = np.array([fc.evaluate(float(f)) for f in frames])

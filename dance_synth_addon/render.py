@@ -9,7 +9,8 @@ from . import bake
 from .core.melody import gaussian_smooth
 
 
-def setup_stage(context, arm_obj, resolution=(1280, 720), engine="BLENDER_WORKBENCH"):
+def setup_stage(context, arm_obj, resolution=(1280, 720), engine="BLENDER_WORKBENCH", follow_bone=None):
+    """Floor, sun, camera following arm_obj's follow_bone (default: its first bone) over the range."""
     scene = context.scene
     r = scene.render
     r.engine = engine
@@ -43,7 +44,7 @@ def setup_stage(context, arm_obj, resolution=(1280, 720), engine="BLENDER_WORKBE
     # camera target follows the smoothed hips path
     target = bpy.data.objects.new("DanceCamTarget", None)
     scene.collection.objects.link(target)
-    _key_follow_path(context, arm_obj, target)
+    _key_follow_path(context, arm_obj, target, follow_bone)
     cam_data = bpy.data.cameras.new("DanceCam")
     cam_data.lens = 35
     cam = bpy.data.objects.new("DanceCam", cam_data)
@@ -58,18 +59,17 @@ def setup_stage(context, arm_obj, resolution=(1280, 720), engine="BLENDER_WORKBE
     return cam
 
 
-def _key_follow_path(context, arm_obj, target):
+def _key_follow_path(context, arm_obj, target, follow_bone=None):
     """Keys on the camera target: the hips' x/y path (world), smoothed over ~1 s, at 1 m height."""
     scene = context.scene
     frames = np.arange(scene.frame_start, scene.frame_end + 1)
-    hips = arm_obj.pose.bones[0]
+    hips = arm_obj.pose.bones[follow_bone] if follow_bone else arm_obj.pose.bones[0]
     pts = []
     for f in frames:
         scene.frame_set(int(f))
         pts.append(np.array(arm_obj.matrix_world @ hips.head))
     pts = np.array(pts)
-    fps = scene.render.fps / scene.render.fps_base
-    sm = gaussian_smooth(pts, 0.8 * fps)
+    sm = gaussian_smooth(pts, 0.8 * bake.scene_fps(scene))
     action, slot, cbag = bake.new_action(target, "DanceCamFollow")
     for k in range(2):
         bake.write_fcurve(cbag, "location", k, frames.astype(np.float32), sm[:, k], "Follow")

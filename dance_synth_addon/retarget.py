@@ -56,7 +56,7 @@ def rig_description(rig_obj, follows=None):
         p = np.asarray(points, np.float64)
         return p @ M[:3, :3].T + M[:3, 3]
     heads = bake.to_core(world([b.head_local for b in order]))
-    tails = bake.to_core(world([b.tail_local for b in order]))
+    tails = rt.plausible_tails(heads, bake.to_core(world([b.tail_local for b in order])), parents)
     R = _orthonormal(M[:3, :3])
     C = bake.CORE_TO_BLENDER
     rest = np.einsum("ji,njk->nik", C, np.array([R @ np.array(b.matrix_local)[:3, :3] for b in order]))
@@ -167,6 +167,16 @@ def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clea
                     report.append(("WARNING", f"{bn} was in IK mode; the new action keys it to FK ({prop} = {value:g})"))
                 bake.write_fcurve(cbag, f'pose.bones["{bn}"]["{prop}"]', 0, frames[[0, -1]],
                                   np.full(2, value, np.float32), bn)
+    rest = [b for b in bonemap.rest_controls(names) if b not in set(rig.names)]
+    ends = frames[[0, -1]]
+    for bn in rest:
+        pb = rig_obj.pose.bones[bn]
+        _write_rotation(cbag, pb, np.tile(quat.identity(), (2, 1)), ends)
+        for k in range(3):
+            bake.write_fcurve(cbag, f'pose.bones["{bn}"].location', k, ends, np.zeros(2, np.float32), bn)
+            bake.write_fcurve(cbag, f'pose.bones["{bn}"].scale', k, ends, np.ones(2, np.float32), bn)
+    if rest:
+        report.append(("INFO", f"{len(rest)} controls keyed at rest ({', '.join(rest[:4])}{' ...' if len(rest) > 4 else ''})"))
     _write_root(cbag, rig_obj, mapping["Hips"], bake.to_blender(res.hips_pos), frames, root_motion)
     new[RESULT_KEY] = json.dumps({"source_action": action.name, "rig": rig_obj.name, "map": mapping,
                                   "root_motion": root_motion, "clean_feet": bool(clean_feet),

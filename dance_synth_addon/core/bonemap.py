@@ -58,6 +58,9 @@ def load_map_file(path):
             isinstance(b, str) and isinstance(kv, dict) and all(isinstance(k, str) and isinstance(v, (int, float))
                                                                  for k, v in kv.items()) for b, kv in props.items()):
         raise InputError(f"{path}: 'properties' must map rig bone -> {{custom property: number}}")
+    rest = d.setdefault("rest", [])
+    if not isinstance(rest, list) or not all(isinstance(x, str) for x in rest):
+        raise InputError(f"{path}: 'rest' must be a list of bone name patterns")
     parents = d.setdefault("parents", {})
     if not isinstance(parents, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in parents.items()):
         raise InputError(f"{path}: 'parents' must map rig bone -> the rig bone it follows")
@@ -143,6 +146,20 @@ def rig_extras(bone_names, presets=None):
             if b is not None and v is not None:
                 parents[b] = v
     return props, parents
+
+
+def rest_controls(bone_names, presets=None):
+    """Bones a matching preset asks to key at rest in a new take ("rest": glob patterns, e.g. Rigify's
+    tweak controls, which stretch the deform bones when a file leaves them posed); mechanism and
+    deform bones (MCH-, ORG-, DEF-) never."""
+    import fnmatch
+    out = []
+    for p in (presets or load_presets()).values():
+        pats = p.get("rest") or []
+        if pats and all(j in resolve(p["map"], bone_names) for j in REQUIRED):
+            out += [b for b in bone_names if not b.startswith(("MCH-", "ORG-", "DEF-"))
+                    and any(fnmatch.fnmatchcase(b, pat) for pat in pats)]
+    return sorted(set(out))
 
 
 def detect(bone_names, presets=None):

@@ -68,6 +68,23 @@ class TargetRig:
         return Skeleton(self.names, parents, off, tips)
 
 
+def plausible_tails(heads, tails, parents):
+    """Tails (N, 3) no farther from their heads than the bone's head is from its parent's head: glTF
+    stores no tails and its importer guesses them (measured: toes 8.8 m long on a 0.01-scaled rig),
+    and a leaf's tail is what the feet stand on."""
+    heads, tails = np.asarray(heads, float), np.asarray(tails, float)
+    out = tails.copy()
+    for i, p in enumerate(parents):
+        if p < 0:
+            continue
+        cap = np.linalg.norm(heads[i] - heads[p])
+        d = tails[i] - heads[i]
+        n = np.linalg.norm(d)
+        if cap > 1e-9 and n > cap:
+            out[i] = heads[i] + d * (cap / n)
+    return out
+
+
 def _mapped_child(skel, j, mapping):
     """The nearest descendant of dance joint j that is mapped (Hips prefers the spine)."""
     kids = [c for c in range(len(skel.names)) if skel.parents[c] == j]
@@ -154,6 +171,21 @@ def rig_floor(rig, mapping):
     return float(min(ys))
 
 
+def aligned_rest(rig, mapping, Q):
+    """The rig posed as the dance skeleton's rest pose asks (every mapped bone turned by Q^-1,
+    the bones between at rest relative to their parent), hips where they are: a TargetRig."""
+    N = len(rig.names)
+    by_bone = {rig.index(b): j for j, b in mapping.items()}
+    W = np.zeros((N, 4))
+    for i in range(N):
+        W[i] = quat.inv(Q[by_bone[i]]) if i in by_bone else (W[rig.parents[i]] if rig.parents[i] >= 0 else quat.identity())
+    rs = rig.rest_relative_skeleton()
+    local = np.array([W[i] if p < 0 else quat.mul(quat.inv(W[p]), W[i]) for i, p in enumerate(rs.parents)])
+    heads = fk(rs, local[None], rig.heads[0][None])[0][0]
+    tails = heads + quat.rotate(W, rig.tails - rig.heads)
+    return TargetRig(rig.names, rig.parents, heads, tails, rig.rest)
+
+
 def leg_length(rig, mapping, side="Left"):
     h, k, a = (rig.heads[rig.index(mapping[side + n])] for n in ("UpLeg", "Leg", "Foot"))
     return float(np.linalg.norm(k - h) + np.linalg.norm(a - k))
@@ -204,9 +236,10 @@ def _retarget_upright(skel, local_rot, root_pos, rig, mapping, contacts, clean_f
     scale = leg_length(rig, mapping) / skel.leg_length()
     src_hips_height = skel.rest_hips_height()
     floor = rig_floor(rig, mapping)
-    # horizontal travel scales with leg length; height with the rig's own hips height over its floor,
-    # so feet that touch the floor in the dance touch the rig's floor
-    v_scale = (rig.heads[hips][1] - floor) / src_hips_height
+    # horizontal travel scales with leg length; height with how high the rig's hips stand over its
+    # soles in the dance's rest posture (a toe that points down at rest lies flat there), so feet
+    # that touch the floor in the dance touch the rig's floor
+    v_scale = (rig.heads[hips][1] - rig_floor(aligned_rest(rig, mapping, Q), mapping)) / src_hips_height
     hips_pos = np.empty_like(root_pos)
     hips_pos[:, [0, 2]] = rig.heads[hips][[0, 2]] + scale * root_pos[:, [0, 2]]
     hips_pos[:, 1] = floor + v_scale * root_pos[:, 1]
