@@ -118,12 +118,13 @@ def test_control_loop_widens_sampling_of_a_slow_take_and_narrows_a_fast_one(tiny
     assert np.all((g >= control.NOISE_RANGE[0]) & (g <= control.NOISE_RANGE[1]))
 
 
-def test_energy_guard_widens_sampling_only_under_the_style_floor(tiny_model):
+def test_energy_guard_widens_under_the_style_floor_and_narrows_over_its_ceiling(tiny_model):
     guard = control.EnergyGuard(tiny_model, tiny_model.styles[0], 3)
     assert np.all(guard.noise_gain == 1.0)
     st = tiny_model.melody_stats[tiny_model.styles[0]]
     assert abs(guard.floor - (st["mean"] - control.GUARD_FLOOR_STD * st["std"])) < 1e-9
-    speed = np.array([0.0, guard.floor + 1.0, 1e3])   # m/s of the melody joints: still, above the floor, fast
+    assert abs(guard.ceil - (st["mean"] + control.GUARD_CEIL_STD * st["std"])) < 1e-9
+    speed = np.array([0.0, guard.floor + 1.0, 1e3])   # m/s of the melody joints: still, in range, frantic
     frames = np.zeros((3, tiny_model.D), np.float32)
     frames[:, guard.sp] = -guard.sp_mean / guard.sp_std
     frames[:, guard.sp[0, 0]] = (speed - guard.sp_mean[0, 0]) / guard.sp_std[0, 0]
@@ -134,7 +135,8 @@ def test_energy_guard_widens_sampling_only_under_the_style_floor(tiny_model):
     guard.update(S, frames)
     g = guard.noise_gain[:, 0]
     want0 = min(np.exp(control.GUARD_FOLLOW * max(guard.floor, 0.0) / guard.std), control.GUARD_MAX)
-    assert abs(g[0] - want0) < 1e-5 and g[1] == 1.0 and g[2] == 1.0, g
+    assert guard.floor + 1.0 < guard.ceil
+    assert abs(g[0] - want0) < 1e-5 and g[1] == 1.0 and abs(g[2] - control.GUARD_MIN) < 1e-6, g
     assert np.all(g <= control.GUARD_MAX)
 
 
@@ -353,3 +355,27 @@ def test_smooth_noise_chunks_equal_the_frame_by_frame_filter():
         want = np.stack(want[burn:])
         assert got.dtype == np.float32 and got.shape == want.shape
         assert np.abs(got - want).max() < 1e-5, (order, np.abs(got - want).max())
+
+
+def test_seam_is_inertialized_without_touching_the_seed():
+    """A jump between the last seed frame and the first generated one is blended out: positions and
+    velocities continue at the seam, the seed frames are unchanged, the motion is the generated
+    one again a few half-lives later."""
+    from dance_synth_addon.core import seam
+    T, J, fps, at = 120, 3, 30.0, 30
+    t = np.arange(T) / fps
+    rv = np.zeros((T, J, 3))
+    rv[:, :, 1] = 0.5 * t[:, None]                      # a steady turn ...
+    rv[at:, 1, 0] += 1.2                                # ... and a 69 degree jump of joint 1 at the seam
+    rot = quat.exp(rv)
+    root = np.column_stack([0.4 * t, np.full(T, 0.9), np.zeros(T)])
+    root[at:, 0] += 0.3
+    r2, p2 = seam.inertialize(rot, root, at, fps)
+    assert np.allclose(r2[:at], quat.continuity(rot, axis=0)[:at]) and np.allclose(p2[:at], root[:at])
+    step = np.degrees(2 * np.arccos(np.clip(np.abs(quat.mul(quat.inv(r2[:-1]), r2[1:])[..., 0]), 0, 1)))
+    assert step[at - 1].max() < 3 * step[at - 5].max() + 1.0      # no jump left (it was 69 degrees)
+    assert abs((p2[at, 0] - p2[at - 1, 0]) - (root[1, 0] - root[0, 0])) < 1e-3
+    late = int(at + 8 * seam.HALFLIFE_S * fps)
+    assert np.abs(p2[late:] - root[late:]).max() < 0.01
+    d = quat.mul(quat.inv(r2[late:]), quat.continuity(rot, axis=0)[late:])
+    assert np.degrees(2 * np.arccos(np.clip(np.abs(d[..., 0]), 0, 1))).max() < 1.0

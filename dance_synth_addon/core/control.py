@@ -45,6 +45,8 @@ GUARD_TAU_S = 5.0         # ... measured as an exponential average over this tim
 GUARD_FOLLOW = 1.0        # log spread change per style std under that floor
 GUARD_MAX = 2.0           # the most it widens
 GUARD_EVERY = 4           # frames between its updates (a 5 s average needs no more; 13 us per update)
+GUARD_CEIL_STD = 2.0      # ... and the level over which it narrows, in style stds above the mean
+GUARD_MIN = 0.25          # the most it narrows
 
 
 class EnergyGuard:
@@ -54,7 +56,10 @@ class EnergyGuard:
     there for minutes (measured: 10-minute takes with minutes at 2.1-2.6 m/s, the style's 5th
     percentile being 3.3, salsa). The guard widens the sampling spread while the take's level,
     averaged over GUARD_TAU_S, is under the style's mean minus GUARD_FLOOR_STD stds: the same lever
-    as ControlLoop's spread, with no control signal, so the model stays in its random mode.
+    as ControlLoop's spread, with no control signal, so the model stays in its random mode. It
+    also narrows the spread while the level is over the mean plus GUARD_CEIL_STD stds: a take can
+    run away the other way too (measured: a random rumba take at 4 stds over the style's mean
+    for its whole 30 s, a joint above 6 body heights a second in 65 frames).
     update() is called every GUARD_EVERY frames; noise_gain holds in between.
     """
 
@@ -63,6 +68,7 @@ class EnergyGuard:
         st = model.melody_stats[style]
         self.std = max(float(st["std"]), 1e-6)
         self.floor = float(st["mean"]) - GUARD_FLOOR_STD * self.std
+        self.ceil = float(st["mean"]) + GUARD_CEIL_STD * self.std
         self.alpha = 1.0 - np.exp(-GUARD_EVERY / (GUARD_TAU_S * model.fps))
         self.start = model.seed_frames
         self.level = None
@@ -72,8 +78,12 @@ class EnergyGuard:
         """From prev_frame (K, D), the last normalised frame of frame t: level and noise_gain (K, 1)."""
         inst = _melody_speed(self, prev_frame)
         self.level = inst if self.level is None else self.level + self.alpha * (inst - self.level)
-        under = np.maximum(self.floor - self.level, 0.0) if t >= self.start else np.zeros_like(self.level)
-        self.noise_gain = np.exp(np.minimum(GUARD_FOLLOW / self.std * under, np.log(GUARD_MAX))).astype(np.float32)[:, None]
+        if t >= self.start:
+            push = np.maximum(self.floor - self.level, 0.0) - np.maximum(self.level - self.ceil, 0.0)
+        else:
+            push = np.zeros_like(self.level)
+        self.noise_gain = np.exp(np.clip(GUARD_FOLLOW / self.std * push, np.log(GUARD_MIN),
+                                         np.log(GUARD_MAX))).astype(np.float32)[:, None]
 
 
 class ControlLoop:

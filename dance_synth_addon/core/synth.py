@@ -5,7 +5,7 @@ one model with the control switched on or off. Output: one Motion per take.
 """
 import numpy as np
 
-from . import blas, features, footlock, melody as melody_mod
+from . import blas, features, footlock, melody as melody_mod, seam
 from .control import CONTROL_GAIN
 from .errors import Cancelled, InputError, WeightsError
 from .model import Model, Motion, load_model, seed_from_motion
@@ -167,6 +167,7 @@ def _motion(model, style, seed, k, X, target, st):
     if not (np.isfinite(rot).all() and np.isfinite(root).all()):
         raise WeightsError(f"{model.path}: the decoded take {k + 1} is not finite; these weights are not usable")
     contacts = (contacts > 0.5).astype(np.float64)
+    rot, root = seam.inertialize(rot, root, model.seed_frames, model.fps)     # no pop at the seed's end
     if st.foot_lock:
         rot = footlock.lock_feet(model.skel, rot, root, contacts)
     line = melody_mod.motion_melody_line(model.skel, rot, root, model.fps)

@@ -1,0 +1,165 @@
+"""Quality per style, each against its own validation dances (never pooled), in random and music
+mode: FID_k (AIST++ kinetic features of 5 s windows, hop 1 s, against the style's training dances)
+as a ratio to the validation dances' own FID_k (x1 = as real as unseen real dances), foot skating
+as a ratio to the validation dances', the seam (fastest joint in the first 1.5 s over the take's
+99th percentile), frames with a foot more than 1 cm below the floor, and travel (farthest from
+the start within 30 s) beside the real dances'. Mean and spread over seeds.
+Music mode: the validation dance's own song where the data has audio (Tang: waltz, rumba,
+cha-cha), else (CMU modern, salsa: no audio) the validation dance's own melody line, a held-out
+line. Writes benchmarks/RESULTS_styles.md.
+
+    python benchmarks/quality_styles.py [--seeds 4] [--seconds 30]
+"""
+import argparse
+import os
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+from dance_synth_addon.core import features, melody, skeleton, synth  # noqa: E402
+from training import data as data_mod, evaluate as E  # noqa: E402
+
+WINDOW_S, HOP_S = 5.0, 1.0
+SEAM_S = 1.5
+BELOW_M = 0.01
+TRAVEL_S = 30.0
+
+
+SKATE_H = 0.025             # foot skating counts a foot point lower than this (m) above the floor
+
+
+def decode(skel, feats):
+    rot, root, _ = features.decode(skel, feats)
+    return skeleton.fk(skel, rot, root)
+
+
+def foot_points(skel, pos, grot):
+    """(T, 2, 3, 3): per foot its ankle, toe and toe tip (the toe's end site, through its rotation)."""
+    from dance_synth_addon.core import quat
+    out = []
+    for toe, foot in (("LeftToe", "LeftFoot"), ("RightToe", "RightFoot")):
+        j, f = skel.index[toe], skel.index[foot]
+        tip = pos[:, j] + quat.rotate(grot[:, j], np.broadcast_to(skel.tips[toe], pos[:, j].shape))
+        out.append(np.stack([pos[:, f], pos[:, j], tip], axis=1))
+    return np.stack(out, axis=1)
+
+
+def skating(skel, pos, grot, fps):
+    """Foot skating (m/s), as in the motion-synthesis literature: the horizontal speed of each foot
+    point while it is within SKATE_H of the floor, weighted by 2 - 2^(h / SKATE_H), over all frames."""
+    p = foot_points(skel, pos, grot)
+    v = np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * fps
+    h = p[1:, ..., 1]
+    w = np.where(h < SKATE_H, 2.0 - np.power(2.0, np.clip(h, 0.0, None) / SKATE_H), 0.0)
+    return float((v * w).mean())
+
+
+def kinetic_windows(pos, fps):
+    W, H = int(WINDOW_S * fps), int(HOP_S * fps)
+    return [E.kinetic_features(pos[a:a + W], fps) for a in range(0, len(pos) - W + 1, H)]
+
+
+def lowest_foot(skel, pos, grot):
+    """(T,) the lowest of both feet's ankle, toe and toe tip per frame (floor at y = 0)."""
+    return foot_points(skel, pos, grot)[..., 1].min(axis=(1, 2))
+
+
+def travel(pos, fps):
+    """Farthest horizontal distance of the hips from where a 30 s stretch starts (max over stretches)."""
+    n = int(TRAVEL_S * fps)
+    xz = pos[:, 0, [0, 2]]
+    starts = range(0, max(1, len(xz) - n + 1), int(fps * 5))
+    return max(float(np.linalg.norm(xz[a:a + n] - xz[a], axis=-1).max()) for a in starts)
+
+
+def seam_ratio(pos, fps):
+    v = (np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps).max(1)
+    k = int(SEAM_S * fps)
+    return float(v[:k].max() / max(np.percentile(v[k:], 99), 1e-9))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "RESULTS_styles.md"))
+    args = ap.parse_args()
+    model = synth.load_model()
+    fps, skel = model.fps, model.skel
+    dskel, seqs, _ = data_mod.load_dataset(fps, log=lambda *_: None)
+    songs = {}
+    for song, name, y in data_mod.tang_songs(seqs, valid=True, sr=22050):
+        songs[song] = melody.music_melody_line(y, 22050, fps)
+    rows = []
+    for style in model.styles:
+        val = [d for d in seqs if d["style"] == style and d["valid"] and not d["mirrored"]]
+        train = [d for d in seqs if d["style"] == style and not d["valid"] and not d["mirrored"]]
+        if not val or not train:
+            rows.append((style, None))
+            continue
+        ref = np.array([k for d in train for k in kinetic_windows(decode(dskel, d["features"])[0], fps)])
+        val_pg = [decode(dskel, d["features"]) for d in val]
+        unit = E.frechet(np.array([k for p, _ in val_pg for k in kinetic_windows(p, fps)]), ref)
+        real_skate = np.mean([skating(dskel, p, g, fps) for p, g in val_pg])
+        real_travel = [travel(p, fps) for p, _ in val_pg]
+        real_below = np.mean(np.concatenate([lowest_foot(dskel, p, g) < -BELOW_M for p, g in val_pg]))
+        res = {"unit": unit, "real_travel": real_travel, "real_below": real_below, "n_val": len(val)}
+        T = int(args.seconds * fps)
+        for mode in ("random", "music"):
+            per_seed = []
+            for seed in range(args.seeds):
+                d = val[seed % len(val)]
+                line, src = None, None
+                if mode == "music":
+                    if d.get("song") in songs:
+                        line, src = songs[d["song"]], "music"
+                    else:
+                        line, src = np.asarray(d["melody"], np.float64), "curve"
+                    line = line[:T] if len(line) >= T else np.concatenate([line, np.full(T - len(line), line[-1])])
+                m = synth.generate(style, args.seconds, seed=seed, model=model, melody=line,
+                                   melody_source=src or "curve")[0]
+                pos, grot = skeleton.fk(skel, m.local_rot, m.root_pos)
+                k = np.array(kinetic_windows(pos[model.seed_frames:], fps))
+                per_seed.append({"fid_k": E.frechet(k, ref) / unit,
+                                 "skate": skating(skel, pos, grot, fps) / real_skate,
+                                 "seam": seam_ratio(pos, fps),
+                                 "below": float(np.mean(lowest_foot(skel, pos, grot) < -BELOW_M)),
+                                 "travel": travel(pos, fps)})
+            res[mode] = per_seed
+        rows.append((style, res))
+        print(style, "done", flush=True)
+    lines = table(rows, args)
+    print("\n".join(lines))
+    with open(args.out, "w") as f:
+        f.write("# Quality per style\n\nGenerated by `benchmarks/quality_styles.py` "
+                f"({args.seeds} seeds, {args.seconds:g} s takes, CLI defaults). " + __doc__.split("\n\n")[0]
+                .replace("\n", " ") + "\n\n" + "\n".join(lines) + "\n")
+
+
+def ms(vals, fmt="{:.2f}"):
+    v = np.asarray(vals, np.float64)
+    return (fmt + " ± " + fmt).format(np.nanmean(v), np.nanstd(v))
+
+
+def table(rows, args):
+    out = ["| style | mode | FID_k (x real) per seed | foot skating (x real) | seam (x p99; median / max) | "
+           "foot > 1 cm below floor | travel in 30 s, m (real) |", "|---|---|---|---|---|---|---|"]
+    for style, res in rows:
+        if res is None:
+            out.append(f"| {style} | - | no validation dances | | | | |")
+            continue
+        for mode in ("random", "music"):
+            r = res[mode]
+            seams = [x["seam"] for x in r]
+            fids = ", ".join(f"{x['fid_k']:.1f}" for x in r)
+            out.append(f"| {style} | {mode} | {fids} | {ms([x['skate'] for x in r])} | "
+                       f"{np.median(seams):.2f} / {np.max(seams):.2f} | {ms([100 * x['below'] for x in r], '{:.1f}')} % "
+                       f"(real {100 * res['real_below']:.1f} %) | {ms([x['travel'] for x in r], '{:.1f}')} "
+                       f"({', '.join(f'{t:.1f}' for t in res['real_travel'])}) |")
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,46 @@
+"""The hand-off from seed frames to generated ones, without a pop (inertialization).
+
+Given history up to frame a-1, the model's first generated frames jump: measured on the bundled
+weights at temperature 0 (its mean, no sampling noise), a joint turns by up to 80 degrees between
+the last seed frame and the first generated one, 3-11x the take's 99th-percentile joint speed.
+The generated motion is smooth from there on, so the jump is an offset, not jitter. Inertialize
+removes it: at the seam the offset between where the seed was heading (its last frame moved on by
+its own velocity) and the generated frame, and the difference of their velocities, decay as a
+critically damped spring, (x0 + (v0 + y x0) t) exp(-y t), so position and velocity are continuous
+at the seam and the generated motion is untouched after a few half-lives.
+"""
+import numpy as np
+
+from . import quat
+
+HALFLIFE_S = 0.2          # the offset's half-life: gone to 1 % in about 1.3 s
+
+
+def _decay(n, fps, halflife_s):
+    """(n,) times in seconds from the seam, and the spring's rate y = 2 ln 2 / half-life (1/s)."""
+    return np.arange(n) / fps, 2.0 * np.log(2.0) / max(halflife_s, 1e-3)
+
+
+def inertialize(local_rot, root_pos, at, fps, halflife_s=HALFLIFE_S):
+    """local_rot (T, J, 4), root_pos (T, 3): the motion with its jump between frames at-1 and at
+    blended out over the frames from `at` on (new arrays; frames before `at` unchanged).
+    Needs at >= 2 and at <= T - 2; otherwise the motion comes back as it was."""
+    T = local_rot.shape[0]
+    rot = quat.continuity(local_rot, axis=0)
+    root = np.array(root_pos, dtype=np.float64, copy=True)
+    if at < 2 or at > T - 2:
+        return rot, root
+    t, y = _decay(T - at, fps, halflife_s)
+    # rotations: where the seed was heading at frame `at`, and its angular velocity (rad/s)
+    w_src = quat.log(quat.mul(rot[at - 1], quat.inv(rot[at - 2]))) * fps           # (J, 3)
+    w_dst = quat.log(quat.mul(rot[at + 1], quat.inv(rot[at]))) * fps
+    q_src = quat.mul(quat.exp(w_src / fps), rot[at - 1])
+    x0 = quat.log(quat.mul(q_src, quat.inv(rot[at])))                               # (J, 3) offset
+    off = (x0[None] + (w_src - w_dst + y * x0)[None] * t[:, None, None]) * np.exp(-y * t)[:, None, None]
+    rot[at:] = quat.mul(quat.exp(off), rot[at:])
+    # root position: the same with positions and velocities
+    v_src = (root[at - 1] - root[at - 2]) * fps
+    v_dst = (root[at + 1] - root[at]) * fps
+    p0 = root[at - 1] + v_src / fps - root[at]
+    root[at:] += (p0[None] + (v_src - v_dst + y * p0)[None] * t[:, None]) * np.exp(-y * t)[:, None]
+    return quat.normalize(rot), root
