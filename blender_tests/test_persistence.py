@@ -111,3 +111,30 @@ def test_modal_generate_cleans_up_on_any_exception(addon):
     with pytest.raises(RuntimeError, match="a bug"):
         op.modal(Ctx, ev)
     assert Ctx.window_manager.removed == ["timer"] and Ctx.window_manager.ended == [1] and op.timer is None
+
+
+def test_beats_become_markers_remade_on_reload_and_user_markers_stay(addon):
+    from conftest import EXAMPLE_MID
+    sc = bpy.context.scene
+    mine = sc.timeline_markers.new("my cue", frame=7)
+    same_name = sc.timeline_markers.new("beat", frame=3)          # a user marker that looks like ours
+    assert bpy.ops.dance_synth.load_audio(filepath=EXAMPLE_WAV) == {"FINISHED"}
+    d = json.loads(sc.dance_synth.beats_json)
+    ours = [m for m in sc.timeline_markers if m.name in ("beat",) or m.name.startswith("bar ")]
+    assert d["steady"] and abs(d["tempo"] - 112.35) < 0.5 and len(ours) == len(d["times"]) + 1
+    assert any(m.name == "bar 1" for m in sc.timeline_markers)
+    assert bpy.ops.dance_synth.load_midi(filepath=EXAMPLE_MID) == {"FINISHED"}
+    d2 = json.loads(sc.dance_synth.beats_json)
+    names = [(m.name, m.frame) for m in sc.timeline_markers]
+    assert ("my cue", 7) in names and ("beat", 3) in names          # the user's markers stay
+    assert len([n for n in names if n[0] == "beat" or n[0].startswith("bar ")]) == len(d2["times"]) + 1
+    assert mine.name == "my cue" and same_name.frame == 3
+
+
+def test_generate_with_beat_sync_on_a_loaded_song(addon):
+    s = bpy.context.scene.dance_synth
+    assert bpy.ops.dance_synth.load_audio(filepath=EXAMPLE_WAV) == {"FINISHED"}
+    s.style, s.seconds, s.beat_sync = "waltz", 8.0, 1.0
+    assert bpy.ops.dance_synth.generate() == {"FINISHED"}
+    info = json.loads(s.armature.animation_data.action["dance_synth"])
+    assert info.get("beat_anchors", 0) >= 2 and info.get("beat_ratio") in (0.5, 1.0, 2.0)

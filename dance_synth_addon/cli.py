@@ -12,7 +12,8 @@ import sys
 import bpy
 
 from .core import bvh, outputs, synth
-from .core.cli import add_generate_args, input_paths, melody_from_args, melody_source_of_args, out_paths
+from .core.cli import (add_generate_args, beat_sync_of_args, input_paths, melody_from_args, melody_source_of_args,
+                       out_paths)
 from .core.errors import DanceSynthError
 
 ENGINES = {"workbench": "BLENDER_WORKBENCH", "eevee": "BLENDER_EEVEE", "cycles": "CYCLES"}
@@ -87,7 +88,17 @@ def run(argv, log=print):
                                        temperature=args.temperature, control_gain=args.melody_follow,
                                        seconds=args.seconds or 0.0,
                                        foot_lock=not args.no_foot_lock, use_melody=use_melody,
-                                       melody_source=melody_source_of_args(args))
+                                       melody_source=melody_source_of_args(args), beat_sync=beat_sync_of_args(args))
+        if args.melody and args.tempo:
+            from .core import beats as beats_mod
+            dance_scene.set_beats(scene, beats_mod.grid(args.tempo, (scene.frame_end - scene.frame_start + 1)
+                                                        / dance_scene.scene_fps(scene) + 1.0))
+        d = json.loads(scene.dance_synth.beats_json) if scene.dance_synth.beats_json else None
+        if d and p.beat_sync > 0:
+            if d.get("note"):
+                log(f"note: {d['note']}")
+            if not d.get("steady"):
+                log("note: no steady beat found; the dance is not re-timed to it")
         rig = None
         if args.rig:  # checked before generating: a typo should not cost a generation
             rig = bpy.data.objects.get(args.rig)

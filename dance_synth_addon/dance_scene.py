@@ -12,7 +12,7 @@ import numpy as np
 
 from . import bake, melody_curve
 from .bake import scene_fps
-from .core import audio, melody, midi, synth
+from .core import audio, beats, melody, midi, synth
 from .core.errors import InputError
 
 
@@ -46,8 +46,10 @@ def load_audio(context, path, add_strip=True, max_seconds=None):
         name = os.path.basename(path)
         strip = se.strips.new_sound(name, path, channel=1, frame_start=scene.frame_start)
         strip[SONG_KEY] = True
+    b = beats.beat_track(y, sr)
     _set_range(scene, seconds)
     melody_curve.write_line(scene, line, line_fps=model.fps)
+    set_beats(scene, b)
     scene.dance_synth.source = "AUDIO"
     return seconds
 
@@ -57,12 +59,61 @@ def load_midi(context, path):
     path = bpy.path.abspath(path)
     model = synth.load_model()
     times, vel = midi.read_notes(path)                            # raises MidiError
+    b = midi.read_beats(path)
     line = melody.rank_curve(melody.notes_melody_line(times, vel, model.fps))
     seconds = len(line) / model.fps
     _set_range(scene, seconds)
     melody_curve.write_line(scene, line, line_fps=model.fps)
+    set_beats(scene, b)
     scene.dance_synth.source = "MIDI"
     return seconds
+
+
+def set_beats(scene, b):
+    """Keep the song's beats for generation and show them as timeline markers (downbeats named
+    "bar N", other beats "beat"); the markers of an earlier song go, the user's own never."""
+    s = scene.dance_synth
+    fps = scene_fps(scene)
+    try:
+        ours = {(n, int(f)) for n, f in json.loads(s.beat_markers_json or "[]")}
+    except (ValueError, TypeError):
+        ours = set()
+    for m in list(scene.timeline_markers):
+        if (m.name, m.frame) in ours:
+            scene.timeline_markers.remove(m)
+    down = set(np.round(b.downbeats, 6).tolist())
+    made, bar = [], 0
+    for t in b.times:
+        frame = scene.frame_start + int(round(t * fps))
+        if round(float(t), 6) in down:
+            bar += 1
+            name = f"bar {bar}"
+        else:
+            name = "beat"
+        scene.timeline_markers.new(name, frame=frame)
+        made.append([name, frame])
+    s.beat_markers_json = json.dumps(made)
+    s.beats_json = json.dumps({"times": [float(t) for t in b.times], "tempo": b.tempo, "bar": b.bar,
+                               "steady": bool(b.steady), "note": b.note})
+    return b
+
+
+def beats_for(scene, start_frame):
+    """The beat times (s, from start_frame) generation should sync to, or None: the loaded song's
+    beats when steady, else (drawn curves with no song) a grid at the panel's tempo."""
+    s = scene.dance_synth
+    fps = scene_fps(scene)
+    offset = (start_frame - scene.frame_start) / fps
+    try:
+        d = json.loads(s.beats_json) if s.beats_json else None
+    except ValueError:
+        d = None
+    if d and d.get("steady"):
+        t = np.asarray(d["times"], np.float64) - offset
+        return t[t >= 0]
+    if d is None and s.source == "DRAWN":
+        return beats.grid(s.preset_tempo, (scene.frame_end - start_frame + 1) / fps + 1.0).times
+    return None
 
 
 def apply_preset(context, kind, tempo=120.0, seed=0):
@@ -93,6 +144,7 @@ class GenerateParams:
     seconds: float = 0.0          # 0: the scene's frame range
     foot_lock: bool = True
     use_melody: bool = True       # False: random dance
+    beat_sync: float = 0.0        # 0..1: re-time onto the scene's beats (beats_for)
     melody_source: str = None     # "music" (audio/MIDI: mapped by rank), "curve" (drawn: linearly);
     #                               None: from the scene's Source setting (melody_source_of)
     start_frame: int = None
@@ -102,7 +154,8 @@ class GenerateParams:
 def settings_of(scene, p):
     """GenerateParams -> synth.Settings (how the takes are sampled)."""
     return synth.Settings.of(temperature=p.temperature, foot_lock=p.foot_lock, control_gain=p.control_gain,
-                             melody_source=p.melody_source or melody_source_of(scene.dance_synth))
+                             melody_source=p.melody_source or melody_source_of(scene.dance_synth),
+                             beat_sync=p.beat_sync)
 
 
 def melody_source_of(settings):
@@ -129,8 +182,10 @@ def generation_steps(context, p, armature=None, seed_motion=None):
     if p.use_melody:
         n = int(round(seconds * model.fps))
         line = melody_curve.sample(scene, n, model.fps, start)    # raises MelodyError on an empty curve
+    sync_beats = beats_for(scene, start) if p.beat_sync > 0 else None
     motions = yield from synth.generate_steps(p.style, seconds, p.seed, p.takes, take=p.take, melody=line,
-                                              seed_motion=seed_motion, model=model, settings=settings_of(scene, p))
+                                              seed_motion=seed_motion, model=model, settings=settings_of(scene, p),
+                                              beats=sync_beats)
     arm = armature if armature is not None and bake.skeleton_of(armature) is not None else None
     if arm is None:
         arm = bake.create_armature(context, model.skel, name="DanceRig")

@@ -20,7 +20,15 @@ def _params(s, use_melody=None):
                                       temperature=s.temperature,
                                       control_gain=s.melody_follow, seconds=s.seconds, foot_lock=s.foot_lock,
                                       use_melody=(s.source != "NONE") if use_melody is None else use_melody,
+                                      beat_sync=s.beat_sync if s.source != "NONE" else 0.0,
                                       melody_source=dance_scene.melody_source_of(s))
+
+
+def _beat_line(s):
+    import json
+    d = json.loads(s.beats_json)
+    return (f"{len(d['times'])} beats at {d['tempo']:.0f} BPM as timeline markers"
+            + (f" ({d['note']})" if d.get("note") else ""))
 
 
 class Guarded:
@@ -49,7 +57,7 @@ class DANCE_SYNTH_OT_load_audio(Guarded, bpy.types.Operator, ImportHelper):
         secs = dance_scene.load_audio(context, self.filepath)
         s = _settings(context)
         s.audio_path = self.filepath                       # load_audio set Source
-        return f"Loaded {secs:.1f} s of audio; the melody line is on the scene's 'dance_melody' curve"
+        return f"Loaded {secs:.1f} s of audio; the melody line is on the scene's 'dance_melody' curve; " + _beat_line(s)
 
 
 class DANCE_SYNTH_OT_load_midi(Guarded, bpy.types.Operator, ImportHelper):
@@ -63,7 +71,7 @@ class DANCE_SYNTH_OT_load_midi(Guarded, bpy.types.Operator, ImportHelper):
         secs = dance_scene.load_midi(context, self.filepath)
         s = _settings(context)
         s.midi_path = self.filepath
-        return f"Loaded {secs:.1f} s of MIDI"
+        return f"Loaded {secs:.1f} s of MIDI; " + _beat_line(s)
 
 
 class DANCE_SYNTH_OT_melody_reset(Guarded, bpy.types.Operator):

@@ -71,6 +71,14 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
     seconds: FloatProperty(name="Length (s)", default=0.0, min=0.0, max=1800.0,
                            description="0: the song's length / the scene's frame range")
     foot_lock: BoolProperty(name="Foot lock", default=True, description="Pin feet while in contact")
+    beat_sync: FloatProperty(name="Beat Sync", default=1.0, min=0.0, max=1.0,
+                             description="Re-time the dance so its steps land on the music's beats (0: off). "
+                                         "Audio and MIDI use the song's beats; a drawn curve uses the song's beats "
+                                         "if one is loaded, else the Tempo")
+    beats_json: StringProperty(name="Beats", description="The loaded song's beats (JSON: times in s, tempo, "
+                               "bar, steady); made by Load Audio / Load MIDI", options={"HIDDEN"})
+    beat_markers_json: StringProperty(name="Beat markers", description="The timeline markers the add-on made "
+                                      "(JSON [name, frame]): only these are removed on reload", options={"HIDDEN"})
     continue_seconds: FloatProperty(name="Extend by (s)", default=10.0, min=1.0, max=600.0)
     armature: PointerProperty(name="Dance armature", type=bpy.types.Object, poll=_is_armature)
     take: EnumProperty(name="Take", items=take_items, update=_take_update)

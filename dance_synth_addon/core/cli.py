@@ -30,6 +30,10 @@ def add_generate_args(p):
     p.add_argument("--melody-follow", type=float, default=None,
                    help=f"melody control feedback gain (default {synth.CONTROL_GAIN:g}; 0 = the paper's open-loop trend signal)")
     p.add_argument("--no-foot-lock", action="store_true")
+    p.add_argument("--beat-sync", type=float, default=None,
+                   help="0..1: re-time the dance so its steps land on the music's beats (default 1 with --audio or "
+                        "--midi, else 0; with --melody it needs --tempo)")
+    p.add_argument("--tempo", type=float, default=None, help="BPM of a steady beat grid for a --melody curve")
     p.add_argument("--weights", help="a weights file (default: the bundled one)")
 
 
@@ -38,7 +42,7 @@ def melody_from_args(args, fps):
     only that much of the song is decoded."""
     need = None if args.seconds is None else max(0.0, float(args.seconds)) + 1.0
     if args.audio:
-        y, sr = audio.load(args.audio, max_seconds=need)
+        y, sr = _samples(args)
         return melody.music_melody_line(y, sr, fps), len(y) / sr
     if args.midi:
         times, vel = midi.read_notes(args.midi)
@@ -53,10 +57,43 @@ def melody_from_args(args, fps):
     return None, None
 
 
+def _samples(args):
+    """The --audio song decoded once per command (the melody line and the beats both read it)."""
+    if getattr(args, "_samples", None) is None:
+        need = None if args.seconds is None else max(0.0, float(args.seconds)) + 1.0
+        args._samples = audio.load(args.audio, max_seconds=need)
+    return args._samples
+
+
 def input_paths(args):
     """Every file the command reads: no output may be one of them."""
     return [p for p in (args.audio, args.midi, args.melody, getattr(args, "weights", None)) if p] + \
         ([wmod.DEFAULT_PATH] if not getattr(args, "weights", None) else [])
+
+
+def beats_from_args(args, length):
+    """-> (core.beats.Beats or None, note for the user or None): the song's beats (audio: tracked;
+    MIDI: its tempo map), or a --tempo grid."""
+    from . import beats as beats_mod
+    if args.audio:
+        b = beats_mod.beat_track(*_samples(args))
+    elif args.midi:
+        b = midi.read_beats(args.midi)
+    elif args.tempo:
+        b = beats_mod.grid(args.tempo, (length or args.seconds or 20.0) + 1.0)
+    else:
+        return None, None
+    return b, b.note or None
+
+
+def beat_sync_of_args(args):
+    """--beat-sync, defaulting to 1 when there is music (audio, MIDI, or a --tempo grid), else 0."""
+    if args.beat_sync is not None:
+        if not 0.0 <= args.beat_sync <= 1.0:
+            from .errors import InputError
+            raise InputError(f"--beat-sync must be between 0 and 1, got {args.beat_sync}")
+        return args.beat_sync
+    return 1.0 if (args.audio or args.midi or args.tempo) else 0.0
 
 
 def melody_source_of_args(args):
@@ -71,7 +108,18 @@ def run_generate(args, log=print):
     if line is not None:
         n = int(round(seconds * model.fps))
         line = line[:n] if len(line) >= n else np.concatenate([line, np.full(n - len(line), line[-1])])
+    sync = beat_sync_of_args(args)
+    beat_times = None
+    if sync > 0:
+        b, note = beats_from_args(args, length)
+        if note:
+            log(f"note: {note}")
+        if b is not None and b.steady:
+            beat_times = b.times
+        elif b is not None:
+            log("note: no steady beat found; the dance is not re-timed to it")
     takes = synth.generate(args.style, seconds, seed=args.seed, takes=args.takes, take=args.take,
+                           beats=beat_times, beat_sync=sync,
                            temperature=args.temperature,
                            control_gain=args.melody_follow, melody=line, foot_lock=not args.no_foot_lock, model=model,
                            melody_source=melody_source_of_args(args))
@@ -98,6 +146,7 @@ def check_outputs(args, outputs):
 def summary(takes):
     return [{"name": m.name, "style": m.style, "seed": m.seed, "take": m.take + 1, "frames": m.frames,
              "fps": m.fps, "seconds": m.frames / m.fps, "melody_r": m.info.get("melody_r"),
+             "beat_ratio": m.info.get("beat_ratio"), "beat_anchors": m.info.get("beat_anchors"),
              "contact_fraction": m.contacts.mean(axis=0).tolist(),
              "root_height_range": [float(m.root_pos[:, 1].min()), float(m.root_pos[:, 1].max())]}
             for m in takes]

@@ -163,10 +163,11 @@ def mel_filterbank(sr, n_fft, n_mels=128, fmin=0.0, fmax=None):
     return w
 
 
-def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2048):
+def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2048, aggregate="mean"):
     """Onset strength envelope, equal to librosa.onset.onset_strength(y=y, sr=sr) (its defaults:
     centred STFT with zero padding, Hann window, power mel spectrogram, dB with top_db=80, lag 1,
-    mean over bands). Works in chunks so a 20-minute song stays in bounded memory.
+    mean over bands; aggregate="median" as librosa.beat.beat_track asks for). Works in chunks so a
+    20-minute song stays in bounded memory.
     Returns (envelope (n_frames,), frame rate in Hz).
     """
     y = np.asarray(y, dtype=np.float32).ravel()
@@ -193,7 +194,8 @@ def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2
         power = (spec.real ** 2 + spec.imag ** 2).astype(np.float32)
         S_db[:, a:b] = 10.0 * np.log10(np.maximum(1e-10, mel @ power.T))
     S_db = np.maximum(S_db, S_db.max() - 80.0)
-    env = np.maximum(0.0, S_db[:, 1:] - S_db[:, :-1]).mean(axis=0)
+    flux = np.maximum(0.0, S_db[:, 1:] - S_db[:, :-1])
+    env = np.median(flux, axis=0) if aggregate == "median" else flux.mean(axis=0)
     lead = 1 + n_fft // (2 * hop_length)
     env = np.concatenate([np.zeros(lead), env])[:n_frames]
     return env.astype(np.float64), sr / hop_length

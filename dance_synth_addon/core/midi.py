@@ -4,6 +4,8 @@ velocities, enough for the MIDI melody line. Malformed files raise MidiError nam
 import os
 import struct
 
+import numpy as np
+
 from .errors import MidiError
 
 _MAX_EVENTS = 2_000_000
@@ -36,6 +38,55 @@ def _varlen(raw, pos, name):
 
 
 def parse_notes(raw, name="<midi>"):
+    """MIDI bytes -> (onset times in seconds, velocities), sorted by time."""
+    notes, tempos, _, tpq, fixed = _parse(raw, name)
+    times = _ticks_to_seconds([t for t, _ in notes], tempos, tpq, fixed)
+    if times[-1] > MAX_SECONDS:
+        raise MidiError(f"{name}: a note at {times[-1] / 3600:.1f} h; this reader accepts songs of up to "
+                        f"{MAX_SECONDS // 3600} hours")
+    return times, [v for _, v in notes]
+
+
+def read_beats(path):
+    """path -> core.beats.Beats from the file's tempo map and time signature (its first one: beats
+    of the signature's note value, bars of its numerator), over the song's notes."""
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+    except OSError as e:
+        raise MidiError(f"{path}: cannot read ({e.strerror})") from None
+    return parse_beats(raw, path)
+
+
+def parse_beats(raw, name="<midi>"):
+    from .beats import Beats, fold_tempo
+    notes, tempos, sigs, tpq, fixed = _parse(raw, name)
+    num, den = sigs[0][1:] if sigs else (4, 4)
+    last = notes[-1][0]
+    if fixed is not None:        # SMPTE time: no tempo map, a 120 BPM grid in quarter notes
+        step_s = 0.5 * 4.0 / den
+        end = last * fixed
+        times = list(np.arange(0.0, end + step_s, step_s))
+    else:
+        step = tpq * 4 // den if tpq * 4 >= den else 1
+        n = min(last // step + 1, MAX_BEATS)
+        times = _ticks_to_seconds([k * step for k in range(n + 1)], tempos, tpq, None)
+    times = np.asarray(times, np.float64)
+    if times[-1] > MAX_SECONDS:
+        raise MidiError(f"{name}: beats past {MAX_SECONDS // 3600} hours")
+    tempo = 60.0 / float(np.median(np.diff(times))) if len(times) > 1 else 120.0
+    bpm, folded = fold_tempo(tempo)
+    return Beats(times, bpm, int(num), True, times[::max(1, int(num))].copy(),
+                 f"tempo {tempo:.0f} BPM folded to {bpm:.0f} BPM for the dance" if folded else "")
+
+
+MAX_BEATS = 200_000     # 3 hours at 1,000 BPM
+
+
+def _parse(raw, name):
+    """-> (notes [(tick, velocity)], tempos [(tick, us per quarter)], time signatures
+    [(tick, numerator, denominator)], ticks per quarter or None, seconds per tick for SMPTE or None)."""
     if len(raw) < 14 or raw[:4] != b"MThd":
         raise MidiError(f"{name}: not a MIDI file (no MThd header)")
     hlen, fmt, ntrk, div = struct.unpack(">IHHH", raw[4:14])
@@ -54,7 +105,7 @@ def parse_notes(raw, name="<midi>"):
             raise MidiError(f"{name}: zero ticks per quarter note")
         sec_per_tick_fixed = None
     pos = 8 + hlen
-    notes, tempos = [], []  # default tempo 120 BPM until a tempo event
+    notes, tempos, sigs = [], [], []  # default tempo 120 BPM until a tempo event, 4/4
     n_events = 0
     for _ in range(ntrk):
         if pos + 8 > len(raw):
@@ -83,6 +134,8 @@ def parse_notes(raw, name="<midi>"):
                 if len(data) < ln:
                     raise MidiError(f"{name}: truncated meta event")
                 p += ln
+                if mtype == 0x58 and ln >= 2 and data[0] > 0 and data[1] <= 6:
+                    sigs.append((tick, int(data[0]), 1 << int(data[1])))
                 if mtype == 0x51 and ln == 3:
                     tempos.append((tick, max(1, int.from_bytes(data, "big"))))
                     if len(tempos) > MAX_TEMPO_EVENTS:
@@ -110,13 +163,9 @@ def parse_notes(raw, name="<midi>"):
     if not notes:
         raise MidiError(f"{name}: MIDI file has no notes")
     tempos.sort(key=lambda e: e[0])  # stable: events at one tick keep file order
+    sigs.sort(key=lambda e: e[0])
     notes.sort()
-
-    times = _ticks_to_seconds([t for t, _ in notes], tempos, tpq, sec_per_tick_fixed)
-    if times[-1] > MAX_SECONDS:
-        raise MidiError(f"{name}: a note at {times[-1] / 3600:.1f} h; this reader accepts songs of up to "
-                        f"{MAX_SECONDS // 3600} hours")
-    return times, [v for _, v in notes]
+    return notes, tempos, sigs, tpq, sec_per_tick_fixed
 
 
 def _ticks_to_seconds(ticks, tempos, tpq, sec_per_tick_fixed):

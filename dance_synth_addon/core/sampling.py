@@ -24,7 +24,8 @@ class Settings:
     melody control (ControlLoop; 0 = the paper's open-loop trend); control_integral: the weight
     of its leaky integral. noise_follow: how much the melody error widens or narrows the sampling
     (0 = the temperature throughout). melody_source: "curve" (drawn: mapped linearly) or "music"
-    (audio/MIDI: mapped by rank).
+    (audio/MIDI: mapped by rank). beat_sync: 0..1, how far the take is re-timed onto the music's
+    beats (core.beatsync; 0 = off; needs beats passed to generate).
     """
     temperature: float = 1.0
     foot_lock: bool = True
@@ -34,6 +35,7 @@ class Settings:
     control_integral: float = INTEGRAL
     noise_follow: float = NOISE_FOLLOW
     melody_source: str = "curve"
+    beat_sync: float = 0.0
 
     @classmethod
     def of(cls, settings=None, **overrides):

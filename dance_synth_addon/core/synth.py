@@ -5,7 +5,7 @@ one model with the control switched on or off. Output: one Motion per take.
 """
 import numpy as np
 
-from . import blas, features, footlock, melody as melody_mod, seam
+from . import beatsync, blas, features, footlock, melody as melody_mod, seam, skeleton
 from .control import CONTROL_GAIN
 from .errors import Cancelled, InputError, WeightsError
 from .model import Model, Motion, load_model, seed_from_motion
@@ -81,11 +81,11 @@ def _take_numbers(takes, take):
 
 
 def generate(style, seconds, seed=0, takes=1, *, take=None, melody=None, seed_motion=None, model=None,
-             progress=None, cancel=None, settings=None, **overrides):
+             progress=None, cancel=None, settings=None, beats=None, **overrides):
     """Make `takes` dances of `seconds` in `style` (see generate_steps); returns [Motion].
     overrides: Settings fields (temperature=..., foot_lock=...), None meaning the default."""
     it = generate_steps(style, seconds, seed, takes, take=take, melody=melody, seed_motion=seed_motion,
-                        model=model, settings=Settings.of(settings, **overrides))
+                        model=model, settings=Settings.of(settings, **overrides), beats=beats)
     while True:
         try:
             frac = next(it)
@@ -101,7 +101,7 @@ def generate(style, seconds, seed=0, takes=1, *, take=None, melody=None, seed_mo
 
 
 def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, seed_motion=None, model=None,
-                   settings=None):
+                   settings=None, beats=None):
     """Generator form of generate(): yields progress fractions, returns [Motion] (StopIteration.value).
 
     melody: None (random dance) or a relative curve sampled at the model fps (music, MIDI or
@@ -109,6 +109,7 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     (see requested_line).
     seed_motion: None (seed clips from the training data, chosen by `seed`) or (seed_frames, D)
     feature frames (see seed_from_motion).
+    beats: the music's beat times (s from the take's start; core.beats), for settings.beat_sync.
     take: None for takes 1..`takes`, or one take number: that take alone, the same dance as in
     the batch. Each take has its own random stream (seed, take number) and runs alone (batch 1)
     with one BLAS thread (core.blas), so its floats do not depend on the batch, on which other
@@ -141,7 +142,7 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
                                    name=f"take {k + 1}")
             for frac in frames:
                 yield (i + frac) / len(numbers)
-            out.append(_motion(model, style, seed, k, X[0], target, st))
+            out.append(_motion(model, style, seed, k, X[0], target, st, beats))
     return out
 
 
@@ -158,7 +159,7 @@ def _seeded_frames(model, style, T, seed_motion, rng):
     return X
 
 
-def _motion(model, style, seed, k, X, target, st):
+def _motion(model, style, seed, k, X, target, st, beats=None):
     """Normalised frames (T, D) of take k -> Motion (decoded, feet locked, melody line measured).
     Non-finite frames (weights that blow up) are an error, never a file full of nan."""
     check_finite(model, X, f"take {k + 1}")
@@ -170,8 +171,13 @@ def _motion(model, style, seed, k, X, target, st):
     rot, root = seam.inertialize(rot, root, model.seed_frames, model.fps)     # no pop at the seed's end
     if st.foot_lock:
         rot = footlock.lock_feet(model.skel, rot, root, contacts)
-    line = melody_mod.motion_melody_line(model.skel, rot, root, model.fps)
     info = {}
+    if beats is not None and st.beat_sync > 0 and len(beats) >= 2:
+        pos = skeleton.fk(model.skel, rot, root)[0]
+        rot, root, contacts, sync_info = beatsync.sync(rot, root, contacts, pos, model.fps, beats, st.beat_sync,
+                                                       start_s=model.seed_frames / model.fps)
+        info.update(sync_info)
+    line = melody_mod.motion_melody_line(model.skel, rot, root, model.fps)
     S = model.seed_frames
     if target is not None and np.std(target[S:]) > 1e-9 and np.std(line[S:]) > 1e-9:
         info["melody_r"] = float(np.corrcoef(target[S:], line[S:])[0, 1])

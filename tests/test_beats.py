@@ -1,0 +1,140 @@
+"""core/beats.py against librosa (the reference), MIDI beats from the tempo map, tempo folding,
+songs with no steady beat, and the beat-sync warp (core/beatsync.py)."""
+import os
+import struct
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from dance_synth_addon.core import audio, beats, beatsync, melody, midi, quat, synth
+from dance_synth_addon.core.errors import MelodyError
+
+librosa = pytest.importorskip("librosa", reason="librosa is the reference beat tracker")
+EXAMPLE = os.path.join(ROOT, "examples", "example_song.wav")
+
+
+def f_measure(ref, est, tol=0.07):
+    """Beat F-measure with a +-tol window, each estimate matching at most one reference (mir_eval's rule)."""
+    ref, est = np.asarray(ref), np.asarray(est)
+    if len(ref) == 0 or len(est) == 0:
+        return 0.0
+    used = np.zeros(len(est), bool)
+    hits = 0
+    for r in ref:
+        d = np.where(used, np.inf, np.abs(est - r))
+        j = int(np.argmin(d))
+        if d[j] <= tol:
+            used[j] = True
+            hits += 1
+    if hits == 0:
+        return 0.0
+    p, rc = hits / len(est), hits / len(ref)
+    return 2 * p * rc / (p + rc)
+
+
+def clicks(bpm, seconds, sr=22050, first=0.5):
+    y = np.random.default_rng(0).normal(0, 0.002, int(seconds * sr)).astype(np.float32)
+    for t in np.arange(first, seconds - 0.1, 60.0 / bpm):
+        i = int(t * sr)
+        y[i:i + 200] += np.hanning(200).astype(np.float32) * np.sin(np.arange(200) * 0.9).astype(np.float32)
+    return y, sr
+
+
+def test_median_onset_strength_matches_librosa():
+    y, sr = audio.load(EXAMPLE)
+    ours, _ = melody.onset_strength(y, sr, aggregate="median")
+    ref = librosa.onset.onset_strength(y=y, sr=sr, aggregate=np.median)
+    assert np.abs(ours - ref).max() < 1e-3 * ref.max()
+
+
+@pytest.mark.parametrize("source", ["example song", "clicks 96 BPM", "clicks 140 BPM"])
+def test_beats_match_librosa(source):
+    if source == "example song":
+        y, sr = audio.load(EXAMPLE)
+    else:
+        y, sr = clicks(float(source.split()[1]), 30.0)
+    ours = beats.beat_track(y, sr)
+    tempo, ref = librosa.beat.beat_track(y=y, sr=sr, units="time")
+    tempo = float(np.atleast_1d(tempo)[0])
+    f = f_measure(ref, ours.times)
+    print(f"{source}: tempo {ours.tempo:.2f} vs librosa {tempo:.2f} BPM, F(70 ms) = {f:.3f}")
+    assert ours.steady and abs(ours.tempo - tempo) <= 0.02 * tempo and f >= 0.9
+
+
+def test_tempo_outside_40_240_is_folded_and_said():
+    y, sr = clicks(300.0, 20.0)
+    b = beats.beat_track(y, sr)
+    assert 40 <= b.tempo <= 240
+    assert beats.fold_tempo(300.0) == (150.0, True) and beats.fold_tempo(30.0) == (60.0, True)
+    assert beats.fold_tempo(120.0) == (120.0, False)
+    with pytest.raises(MelodyError):
+        beats.fold_tempo(0.0)
+    g = beats.grid(480.0, 4.0)
+    assert abs(g.tempo - 240.0) < 1e-9 and "folded" in g.note
+
+
+@pytest.mark.parametrize("kind", ["silence", "noise"])
+def test_no_steady_beat_still_gives_beats_and_says_so(kind):
+    sr = 22050
+    y = np.zeros(sr * 10, np.float32) if kind == "silence" else \
+        np.random.default_rng(1).normal(0, 0.3, sr * 10).astype(np.float32)
+    b = beats.beat_track(y, sr)
+    assert not b.steady and "no steady beat" in b.note and len(b.times) >= 4
+
+
+def _midi_3_4(bpm=100.0, bars=4, tpq=480):
+    us = int(round(60e6 / bpm))
+    body = b"\x00\xff\x51\x03" + us.to_bytes(3, "big") + b"\x00\xff\x58\x04\x03\x02\x18\x08"
+    body += b"".join(b"\x00\x90\x3c\x40" + bytes([0x83, 0x60]) + b"\x80\x3c\x00" for _ in range(3 * bars))
+    body += b"\x00\xff\x2f\x00"
+    return b"MThd" + struct.pack(">IHHH", 6, 0, 1, tpq) + b"MTrk" + struct.pack(">I", len(body)) + body
+
+
+def test_midi_beats_follow_tempo_map_and_time_signature():
+    b = midi.parse_beats(_midi_3_4(), "waltz.mid")
+    assert b.bar == 3 and abs(b.tempo - 100.0) < 1e-6
+    assert np.allclose(np.diff(b.times), 0.6) and np.allclose(b.downbeats, b.times[::3])
+
+
+def test_warp_is_monotone_bounded_and_lands_beats():
+    rng = np.random.default_rng(2)
+    motion = np.cumsum(rng.uniform(0.4, 0.6, 40))             # steps about every 0.5 s
+    music = np.arange(0.3, 20.0, 0.5)
+    tau, src = beatsync.warp_map(motion, music, 20.0)
+    assert np.all(np.diff(tau) > 0) and np.all(np.diff(src) > 0)
+    slope = np.diff(src) / np.diff(tau)
+    assert slope.min() >= 1 / beatsync.MAX_STRETCH - 1e-9 and slope.max() <= beatsync.MAX_STRETCH + 1e-9
+    t = np.linspace(0, 20, 2001)
+    w = beatsync.pchip(tau, src, t)
+    assert np.all(np.diff(w) >= -1e-12)                         # never runs backwards
+    assert len(tau) - 2 >= 25                                   # most beats anchored
+
+
+def test_beat_synced_take_steps_on_the_beat(tiny_model):
+    """On the tiny model: BAS against the grid rises over the off-beat control, and every pose of
+    the synced take is one of the take's own poses re-timed (slerp of neighbouring frames)."""
+    grid = beats.grid(110.0, 21.0).times
+    off = grid + 0.5 * 60 / 110.0
+    res = {}
+    for s in (0.0, 1.0):
+        m = synth.generate("waltz", 20.0, seed=3, model=tiny_model, beats=grid, beat_sync=s)[0]
+        pos = __import__("dance_synth_addon.core.skeleton", fromlist=["fk"]).fk(m.skeleton, m.local_rot, m.root_pos)[0]
+        mb = beatsync.motion_beats(pos, m.fps)
+
+        def bas(mu):
+            mu = mu[(mu > 2) & (mu < 19)]
+            return float(np.mean(np.exp(-np.abs(mu[:, None] - mb[None]).min(1) ** 2 / (2 * 0.05 ** 2))))
+        res[s] = (bas(grid), bas(off), m)
+    assert res[1.0][0] - res[1.0][1] > res[0.0][0] - res[0.0][1]
+    assert res[1.0][0] > res[0.0][0]
+    a, b = res[0.0][2], res[1.0][2]
+    S = tiny_model.seed_frames
+    assert np.allclose(np.abs(quat.mul(quat.inv(a.local_rot[:S]), b.local_rot[:S])[..., 0]), 1.0, atol=1e-6)
+
+
+def test_beat_sync_setting_is_checked(tmp_path, tiny_weights_path, capsys):
+    from dance_synth_addon.core import cli
+    code = cli.main(["generate", "--style", "waltz", "--seconds", "2", "--weights", tiny_weights_path,
+                     "--beat-sync", "2", "--tempo", "120", "--out", str(tmp_path / "t.bvh")])
+    assert code == 2 and "beat-sync" in capsys.readouterr().err
