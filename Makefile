@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 OUT    := out
 
-.PHONY: demo test test-core test-numpy2 test-blender addon benchmarks clean
+.PHONY: demo test test-core test-numpy2 test-blender addon weights benchmarks clean
 
 $(VENV)/.runtime: requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -50,11 +50,24 @@ test-blender: $(VENV)/.runtime
 addon: $(VENV)/.runtime
 	$(PY) build_addon.py
 
+# Rebuild the bundled weights from ../shared/data (about 100 minutes on 2 cores): train the base model
+# (training/config.py preset cpu), export it, fine-tune it for melody control (the shipped recipe is
+# finetune_control.py's defaults: 249 iterations, lr 3e-5, melody weight 1.0) and export that.
+weights: $(VENV)/.train
+	$(PY) training/train.py --preset cpu --run-dir runs/base
+	$(PY) training/export.py runs/base/last.pt --out runs/base.npz
+	$(PY) training/finetune_control.py --weights runs/base.npz --run-dir runs/ft
+	$(PY) training/finetune_control.py --weights runs/base.npz --run-dir runs/ft --export dance_synth_addon/weights/tclstm.npz
+
 benchmarks: $(VENV)/.train
 	$(PY) benchmarks/inference.py
 	$(PY) benchmarks/bake.py
 	$(PY) benchmarks/retarget.py
+	$(PY) benchmarks/retarget_rigs.py
+	$(PY) benchmarks/hostile_inputs.py
 	$(PY) benchmarks/control.py
+	$(PY) benchmarks/quality_styles.py  # needs ../shared/data; writes benchmarks/RESULTS_styles.md
+	$(PY) benchmarks/beats.py           # needs ../shared/data; writes benchmarks/RESULTS_beats.md
 	$(PY) benchmarks/quality.py     # needs ../shared/data; writes benchmarks/RESULTS.md
 
 clean:

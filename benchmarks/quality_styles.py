@@ -138,6 +138,10 @@ def main():
                 .replace("\n", " ") + "\n\n" + "\n".join(lines) + "\n")
 
 
+def f2(v, digits=2):
+    return "-" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
+
+
 def ms(vals, fmt="{:.2f}"):
     v = np.asarray(vals, np.float64)
     return (fmt + " ± " + fmt).format(np.nanmean(v), np.nanstd(v))

@@ -138,3 +138,12 @@ def test_generate_with_beat_sync_on_a_loaded_song(addon):
     assert bpy.ops.dance_synth.generate() == {"FINISHED"}
     info = json.loads(s.armature.animation_data.action["dance_synth"])
     assert info.get("beat_anchors", 0) >= 2 and info.get("beat_ratio") in (0.5, 1.0, 2.0)
+
+
+def test_first_generate_after_install_makes_a_random_dance(addon):
+    """Default Source is Audio, nothing loaded: the first press still makes a dance."""
+    s = bpy.context.scene.dance_synth
+    assert s.source == "AUDIO"
+    s.seconds = 2.0
+    assert bpy.ops.dance_synth.generate() == {"FINISHED"}
+    assert s.armature is not None and s.armature.animation_data.action is not None

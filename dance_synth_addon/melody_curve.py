@@ -102,3 +102,9 @@ def value_range(scene):
         return None
     k = read_keys(fc)
     return float(k[:, 1].min()), float(k[:, 1].max()), len(k)
+
+
+def has_keys(scene):
+    """True when the scene has a melody curve with at least one key."""
+    fc = find_fcurve(scene)
+    return fc is not None and len(fc.keyframe_points) > 0

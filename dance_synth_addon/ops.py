@@ -175,14 +175,21 @@ class DANCE_SYNTH_OT_generate(bpy.types.Operator):
 
     def _start(self, context):
         s = _settings(context)
-        self.job = dance_scene.generation_steps(context, _params(s), s.armature)
+        p = _params(s)
+        self.note = None
+        if p.use_melody and s.source in ("AUDIO", "MIDI") and not (s.audio_path or s.midi_path) \
+                and not melody_curve.has_keys(context.scene):           # a first press with nothing loaded
+            p.use_melody, p.beat_sync = False, 0.0
+            self.note = "nothing loaded yet: a random dance (Load Audio or MIDI, or draw a melody line, to steer it)"
+        self.job = dance_scene.generation_steps(context, p, s.armature)
 
     def _finish(self, context, result):
         arm, actions = result
         s = _settings(context)
         s.armature = arm
         s.take = actions[0].name
-        self.report({"INFO"}, f"Generated {len(actions)} take(s) on {arm.name}: {', '.join(a.name for a in actions)}")
+        self.report({"INFO"}, f"Generated {len(actions)} take(s) on {arm.name}: {', '.join(a.name for a in actions)}"
+                    + (f"; {self.note}" if getattr(self, "note", None) else ""))
 
     def execute(self, context):  # synchronous (background mode, scripts)
         try:

@@ -89,6 +89,10 @@ class DANCE_SYNTH_PT_generate(_DancePanel, bpy.types.Panel):
     def draw(self, context):
         s = context.scene.dance_synth
         col = self.layout.column()
+        if s.source in ("AUDIO", "MIDI") and not (s.audio_path or s.midi_path) and not melody_curve.has_keys(context.scene):
+            col.label(text="Nothing loaded: Generate makes a random dance", icon="INFO")
+        elif s.source == "DRAWN" and not melody_curve.has_keys(context.scene):
+            col.label(text="Draw a melody line in the Graph Editor first", icon="ERROR")
         col.scale_y = 1.3
         col.operator("dance_synth.generate", icon="PLAY")
         col = self.layout.column()

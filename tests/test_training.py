@@ -206,7 +206,7 @@ def _dead_units_teacher(tmp_path):
 
 
 def test_prune_drops_dead_and_constant_units_exactly(tmp_path):
-    from training import prune
+    from training.experiments import prune
     from training.model import TCLSTM, from_weights
     t, meta, expect = _dead_units_teacher(tmp_path)
     teacher = from_weights(t, meta)
@@ -249,7 +249,8 @@ def test_distill_kl_is_the_gaussian_kl():
 
 
 def test_prune_then_distil_trains_and_exports(tmp_path, data_dir):
-    from training import export, prune, train
+    from training import export, train
+    from training.experiments import prune
     run = str(tmp_path / "run")
     train.main(["--preset", "tiny", "--run-dir", run, "--data-dir", data_dir, "--epochs", "3"])
     src = str(tmp_path / "src.npz")
@@ -271,7 +272,7 @@ def test_prune_then_distil_trains_and_exports(tmp_path, data_dir):
 
 
 def test_prune_refit_reproduces_at_full_width_and_beats_the_selection(tmp_path):
-    from training import prune
+    from training.experiments import prune
     from training.model import TCLSTM, from_weights
     from conftest import tiny_weights
     from dance_synth_addon.core import weights as W
@@ -303,7 +304,7 @@ def test_prune_refit_reproduces_at_full_width_and_beats_the_selection(tmp_path):
     err_sel = np.sqrt(np.mean((outputs(sel, 10, 20) - want) ** 2))
     err_fit = np.sqrt(np.mean((outputs(fit, 10, 20) - want) ** 2))
     print(f"tiny model to 10 channels, code 20: RMS error of mu {err_sel:.4f} selected, {err_fit:.4f} refitted")
-    assert err_fit < 0.9 * err_sel     # bundled weights to cpu-narrow: validation NLL +1.28 -> -0.01
+    assert err_fit < 0.9 * err_sel     # bundled weights to 96 channels / code 256: validation NLL +1.28 -> -0.01
 
 
 def test_torch_foot_positions_and_pfc_match_numpy_decode_fk_and_evaluate():

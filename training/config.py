@@ -57,15 +57,7 @@ PRESETS = {
     "paper": Config(),
     # 2 CPU cores, ~100 minutes: shorter windows and batches, a narrower LSTM, fewer epochs.
     "cpu": _CPU,
-    # cpu with half the code width (LSTM input and skip sum): 19 % fewer weight bytes per step
-    # (model card, session 4: 63x random, 55x with a melody line and foot lock; not shipped)
-    "cpu-small": dataclasses.replace(_CPU, preset="cpu-small", code=256),
-    # cpu-small with a 192-unit LSTM: 66 % of cpu's weight bytes per step, for the runtime's 60x with
-    # a melody line and foot lock (model card, session 8)
-    "cpu-fast": dataclasses.replace(_CPU, preset="cpu-fast", code=256, lstm_hidden=192),
-    # cpu-small with 96 channels: the LSTM of cpu-small, a narrower encoder (65 % of cpu's weight bytes
-    # per step; model card, session 8)
-    "cpu-narrow": dataclasses.replace(_CPU, preset="cpu-narrow", code=256, channels=96),
+    # (smaller shapes were tried and not shipped: docs/experiments.md)
     # for tests: seconds
     "tiny": Config(preset="tiny", channels=16, code=32, dilations=(1, 2, 4), lstm_hidden=16,
                    seq_len=64, seed_frames=8, batch=4, epochs=3, lr=3e-3, lr_drop_at=0.9),

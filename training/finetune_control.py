@@ -195,9 +195,10 @@ def main(argv=None):
     ap.add_argument("--run-dir", default="runs/ft")
     ap.add_argument("--weights", default=wmod.DEFAULT_PATH, help="the weights to start from")
     ap.add_argument("--minutes", type=float, default=60.0, help="wall time of this run (resumable)")
-    ap.add_argument("--max-iterations", type=int, default=0, help="stop after this many iterations of this run")
-    ap.add_argument("--melody-weight", type=float, default=0.5)
-    ap.add_argument("--lr", type=float, default=2e-5)
+    ap.add_argument("--max-iterations", type=int, default=249,
+                    help="stop after this many iterations (249: the shipped weights; 0 = until --minutes)")
+    ap.add_argument("--melody-weight", type=float, default=1.0, help="x the melody loss (1.0: the shipped recipe)")
+    ap.add_argument("--lr", type=float, default=3e-5, help="Adam learning rate (3e-5: the shipped recipe)")
     ap.add_argument("--own-batch", type=int, default=12)
     ap.add_argument("--random-share", type=float, default=0.0,
                     help="share of steps whose own takes are random (control off), against drift of random mode")

@@ -1,7 +1,8 @@
-"""Structured pruning: a trained weights file -> a narrower TC-LSTM as a train.py checkpoint (epoch 0).
+"""An experiment, not the shipped recipe (docs/experiments.md): structured pruning of a trained
+weights file into a narrower TC-LSTM, as a train.py checkpoint (epoch 0).
 
-    python training/prune.py dance_synth_addon/weights/tclstm.npz --run-dir runs/pruned   # cpu-narrow's shape
-    python training/prune.py dance_synth_addon/weights/tclstm.npz --run-dir runs/pr4 --channels 128 --code 256
+    python training/experiments/prune.py dance_synth_addon/weights/tclstm.npz --run-dir runs/pruned   # 96 ch, code 256
+    python training/experiments/prune.py dance_synth_addon/weights/tclstm.npz --run-dir runs/pr4 --channels 128 --code 256
     python training/train.py --run-dir runs/pruned        # fine-tunes it (resumes the checkpoint)
 
 The runtime's step is bound by the weight bytes it reads (benchmarks/inference.py), so a smaller
@@ -15,8 +16,8 @@ read them:
 - gated units of each block (its own set), through its residual and skip weights.
 A dropped unit's mean activation moves into the bias of what read it (mean replacement). Then
 (refit, the default) every linear map is refitted by least squares, in forward order, from what the
-pruned model computes to what the source computes there. On the bundled weights, to cpu-narrow's
-shape: validation NLL -0.184 -> +1.28 with the selection alone, -0.01 refitted (training from
+pruned model computes to what the source computes there. On the bundled weights, to 96 channels
+and code 256: validation NLL -0.184 -> +1.28 with the selection alone, -0.01 refitted (training from
 scratch reaches +1.29 after its first epoch).
 The checkpoint keeps the source's normalisation and melody statistics, so the same data reads the same.
 """
@@ -30,7 +31,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, ROOT)
 from training import config as config_mod  # noqa: E402
 from training import data as data_mod  # noqa: E402
@@ -266,7 +267,7 @@ def windows(seqs, cfg, rng, n_batches):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("weights", help="the trained weights file to prune")
-    narrow = config_mod.get("cpu-narrow")
+    narrow = dataclasses.replace(config_mod.get("cpu"), code=256, channels=96)   # 65 % of the weight bytes
     ap.add_argument("--channels", type=int, default=narrow.channels, help="residual and gate width to keep")
     ap.add_argument("--code", type=int, default=narrow.code, help="code units (LSTM input) to keep")
     ap.add_argument("--run-dir", required=True)

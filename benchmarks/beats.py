@@ -1,0 +1,145 @@
+"""Beats: the numpy tracker against librosa, and dance on the beat with Beat Sync off and on.
+
+1. Tracker vs librosa.beat.beat_track: tempo, F-measure of the beats within 70 ms, seconds per
+   song, on the example song, the validation songs that have audio, and a 4-minute song.
+2. Per style, music-driven takes (the example song; the style's validation songs where the data
+   has them), Beat Sync 0 vs 1: Bailando's beat-alignment score against the song's beats minus the
+   same score against beats shifted by a random 0.25-0.75 beat (the off-beat control), rhythm hit
+   rate (a motion beat within 100 ms of a music beat), melody r, foot skating and FID_k as ratios
+   to the style's validation dances (benchmarks/quality_styles.py's measures).
+3. docs/beat_sync.png: one take's music beats, motion beats and foot contacts, off and on.
+Writes benchmarks/RESULTS_beats.md.
+
+    python benchmarks/beats.py [--seeds 3]
+"""
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+sys.path.insert(0, os.path.join(ROOT, "tests"))
+import quality_styles as Q  # noqa: E402
+from test_beats import f_measure  # noqa: E402
+from dance_synth_addon.core import audio, beats, beatsync, melody, skeleton, synth  # noqa: E402
+from training import data as data_mod, evaluate as E  # noqa: E402
+
+
+def tracker_rows(songs):
+    import librosa
+    rows = []
+    for name, y, sr in songs:
+        t0 = time.perf_counter()
+        b = beats.beat_track(y, sr)
+        ours_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        tempo, ref = librosa.beat.beat_track(y=y, sr=sr, units="time")
+        ref_s = time.perf_counter() - t0
+        tempo = float(np.atleast_1d(tempo)[0])
+        rows.append(f"| {name} | {len(y) / sr:.0f} s | {b.tempo:.2f} | {tempo:.2f} | {100 * abs(b.tempo - tempo) / tempo:.2f} % "
+                    f"| {f_measure(ref, b.times):.3f} | {'yes' if b.steady else 'no'} | {ours_s:.2f} s | {ref_s:.2f} s |")
+    return ["| song | length | ours BPM | librosa BPM | tempo error | F (70 ms) | steady | ours | librosa |",
+            "|---|---|---|---|---|---|---|---|---|"] + rows
+
+
+def bas(motion_b, music_b):
+    return E.beat_align_score(motion_b, music_b)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=3)
+    args = ap.parse_args()
+    model = synth.load_model()
+    fps, skel = model.fps, model.skel
+    dskel, seqs, _ = data_mod.load_dataset(fps, log=lambda *_: None)
+    ex_y, ex_sr = audio.load(os.path.join(ROOT, "examples", "example_song.wav"))
+    songs = [("example song", ex_y, ex_sr)]
+    val_songs = {}
+    for song, name, y in data_mod.tang_songs(seqs, valid=True, sr=22050):
+        songs.append((f"validation song {song}", y, 22050))
+        val_songs[song] = y
+    four = np.tile(ex_y, int(np.ceil(240 * ex_sr / len(ex_y))))[:int(240 * ex_sr)]
+    songs.append(("example song x6 (4 min)", four, ex_sr))
+    lines = ["## Beat tracker vs librosa", ""] + tracker_rows(songs)
+    rng = np.random.default_rng(0)
+    out = ["| style | song | beat sync | BAS | off-beat control | BAS - control | hit rate | melody r | foot skating (x real) "
+           "| FID_k (x real) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    plot_case = None
+    for style in model.styles:
+        val = [d for d in seqs if d["style"] == style and d["valid"] and not d["mirrored"]]
+        train = [d for d in seqs if d["style"] == style and not d["valid"] and not d["mirrored"]]
+        cases = [("example", ex_y, ex_sr)] + [(d["song"], val_songs[d["song"]], 22050) for d in val
+                                              if d.get("song") in val_songs][:1]
+        ref = unit = real_skate = None
+        if val and train:
+            ref = np.array([k for d in train for k in Q.kinetic_windows(Q.decode(dskel, d["features"])[0], fps)])
+            vp = [Q.decode(dskel, d["features"]) for d in val]
+            unit = E.frechet(np.array([k for p, _ in vp for k in Q.kinetic_windows(p, fps)]), ref)
+            real_skate = np.mean([Q.skating(dskel, p, g, fps) for p, g in vp])
+        for song, y, sr in cases:
+            y = y[: int(40 * sr)]
+            b = beats.beat_track(y, sr)
+            line = melody.music_melody_line(y, sr, fps)
+            secs = len(line) / fps
+            for sync in (0.0, 1.0):
+                vals = []
+                for seed in range(args.seeds):
+                    m = synth.generate(style, secs, seed=seed, model=model, melody=line, melody_source="music",
+                                       beats=b.times, beat_sync=sync)[0]
+                    pos, grot = skeleton.fk(skel, m.local_rot, m.root_pos)
+                    mb = beatsync.motion_beats(pos, fps)
+                    music = b.times[b.times > model.seed_frames / fps]
+                    off = music + rng.uniform(0.25, 0.75) * 60.0 / b.tempo
+                    k = np.array(Q.kinetic_windows(pos[model.seed_frames:], fps))
+                    vals.append([bas(mb, music), bas(mb, off), E.rhythm_hit_rate(mb, music), m.info.get("melody_r", np.nan),
+                                 Q.skating(skel, pos, grot, fps) / real_skate if real_skate else np.nan,
+                                 E.frechet(k, ref) / unit if ref is not None else np.nan])
+                    if plot_case is None and style == "waltz" and song == "example" and seed == 0:
+                        plot_case = {}
+                    if plot_case is not None and style == "waltz" and song == "example" and seed == 0:
+                        plot_case[sync] = (mb, m.contacts, b.times, secs)
+                v = np.array(vals)
+                mean = np.nanmean(v, axis=0)
+                out.append(f"| {style} | {song} | {'on' if sync else 'off'} | {mean[0]:.3f} | {mean[1]:.3f} | "
+                           f"{mean[0] - mean[1]:+.3f} ± {np.std(v[:, 0] - v[:, 1]):.3f} | {mean[2]:.2f} | {mean[3]:.2f} | "
+                           f"{Q.f2(mean[4])} | {Q.f2(mean[5], 1)} |")
+        print(style, "done", flush=True)
+    lines += ["", "## Dance on the beat, Beat Sync off vs on", "",
+              f"Music-driven takes of the song's first 40 s, {args.seeds} seeds; mean (± std over seeds of BAS - control).",
+              ""] + out
+    print("\n".join(lines))
+    with open(os.path.join(ROOT, "benchmarks", "RESULTS_beats.md"), "w") as f:
+        f.write("# Beats\n\nGenerated by `benchmarks/beats.py`.\n\n" + "\n".join(lines) + "\n")
+    if plot_case:
+        plot(plot_case, os.path.join(ROOT, "docs", "beat_sync.png"))
+
+
+def plot(case, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(2, 1, figsize=(11, 4.2), sharex=True)
+    for ax, sync in zip(axes, (0.0, 1.0)):
+        mb, contacts, music, secs = case[sync]
+        t = np.arange(len(contacts)) / 30.0
+        for x in music[music < 12]:
+            ax.axvline(x, color="tab:blue", lw=1.2, alpha=0.7)
+        ax.plot(mb[mb < 12], np.full((mb < 12).sum(), 0.5), "v", color="tab:red", ms=8, label="motion beats")
+        ax.fill_between(t[t < 12], 0.0, 0.2 * contacts[t < 12, 0], color="tab:green", alpha=0.5, label="left foot contact")
+        ax.fill_between(t[t < 12], 0.8, 0.8 + 0.2 * contacts[t < 12, 1], color="tab:olive", alpha=0.5, label="right foot contact")
+        ax.set_ylim(0, 1)
+        ax.set_yticks([])
+        ax.set_title(f"waltz on the example song, Beat Sync {'on' if sync else 'off'} (blue: music beats)", fontsize=9)
+    axes[0].legend(loc="upper right", fontsize=7, ncol=3)
+    axes[1].set_xlabel("seconds")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    main()
