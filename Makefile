@@ -31,7 +31,7 @@ $(VENV)/.train: requirements-train.txt $(VENV)/.runtime
 demo: $(VENV)/.runtime
 	mkdir -p $(OUT)
 	$(PY) run_blender_job.py generate --audio examples/example_song.wav --style waltz --seed 3 \
-		--render $(OUT)/demo.mp4 --resolution 640x360 --save $(OUT)/demo.blend --out $(OUT)/demo.bvh
+		--render $(OUT)/demo.mp4 --resolution 480x270 --save $(OUT)/demo.blend --out $(OUT)/demo.bvh
 
 test: $(VENV)/.train $(NP2)/.ok
 	$(PY) -m pytest tests/ -q -rs

@@ -142,4 +142,7 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from report import results
+    with results("RESULTS_control.md", "Melody control", "python benchmarks/control.py " + " ".join(sys.argv[1:])):
+        main()

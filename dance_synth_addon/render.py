@@ -21,6 +21,8 @@ def setup_stage(context, arm_obj, resolution=(1280, 720), engine="BLENDER_WORKBE
         scene.display.shading.color_type = "OBJECT"
         scene.display.shading.show_shadows = True
         scene.display.shading.show_cavity = True
+        # FXAA, not 8 samples: measured on llvmpipe at 640x360, 0.21 against 0.51 s a frame
+        scene.display.render_aa = "FXAA"
     elif engine == "CYCLES":
         scene.cycles.device = "CPU"
         scene.cycles.samples = 16

@@ -96,6 +96,7 @@ class DANCE_SYNTH_PT_generate(_DancePanel, bpy.types.Panel):
         col.scale_y = 1.3
         col.operator("dance_synth.generate", icon="PLAY")
         col = self.layout.column()
+        col.label(text="Bundled weights: research use only (README)", icon="INFO")
         col.prop(s, "armature")
         if s.armature:
             col.prop(s, "take")
