@@ -77,3 +77,32 @@ def test_headless_job_opens_a_blend_and_retargets_onto_its_character(dance, tmp_
     assert os.path.getmtime(saved) == before                       # the input file is untouched
     assert cli.run(["generate", "--blend", saved, "--rig", name, "--style", "rumba", "--seconds", "1.2",
                     "--save", saved], log=log.append) == 2         # and may not be the output
+
+
+def test_unnamed_joints_take_a_hand_made_map_saved_and_loaded(dance, tmp_path):
+    """glTF rigs can come with Node_N joint names: Detect can only guess (and says so), a map made
+    by hand, saved and loaded as JSON, retargets as well as a preset does."""
+    import json
+    arm, take = dance
+    rig = rigs.round_trip(bpy.context, rigs.mixamo_as_fbx_imports(bpy.context, "Unnamed"), "glb", str(tmp_path))
+    real = {}
+    for k, b in enumerate(list(rig.data.bones)):
+        real[b.name.replace("mixamorig:", "")] = f"Node_{k}"
+        b.name = f"Node_{k}"
+    s = bpy.context.scene.dance_synth
+    s.armature, s.target_rig = arm, rig
+    s.bone_map.clear()
+    assert bpy.ops.dance_synth.bone_map_detect() == {"FINISHED"}
+    assert any(lv == "WARNING" for lv, _ in json.loads(s.retarget_report))
+    from dance_synth_addon.core.skeleton import JOINT_NAMES
+    names = {"Chest": "Spine2", "LeftToe": "LeftToeBase", "RightToe": "RightToeBase"}
+    for it in s.bone_map:
+        it.target = real[names.get(it.source, it.source)]
+    path = str(tmp_path / "unnamed_map.json")
+    assert bpy.ops.dance_synth.bone_map_save(filepath=path) == {"FINISHED"}
+    s.bone_map.clear()
+    assert bpy.ops.dance_synth.bone_map_load(filepath=path) == {"FINISHED"}
+    assert len([it for it in s.bone_map if it.target]) == len(JOINT_NAMES)
+    assert bpy.ops.dance_synth.retarget() == {"FINISHED"}
+    m = rig_checks.measure(bpy.context.scene, arm, rig, rig.animation_data.action)
+    assert m["limb_mean"] < 12.0 and m["tilt_mean"] < 15.0 and m["lowest"] > -0.03 and m["stretch"] < 0.01

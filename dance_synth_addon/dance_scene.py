@@ -12,7 +12,7 @@ import numpy as np
 
 from . import bake, melody_curve
 from .bake import scene_fps
-from .core import audio, beats, melody, midi, synth
+from .core import audio, beats, melody, midi, seam, synth
 from .core.errors import InputError
 
 
@@ -235,20 +235,10 @@ def continue_take(context, arm_obj, p, extra_seconds):
         line = melody_curve.sample(context.scene, int(round(total * model.fps)), model.fps, cont_start)
     m = synth.generate(q.style, total, q.seed, 1, melody=line, seed_motion=seed, model=model,
                        settings=settings_of(context.scene, q))[0]
-    # place the continuation where the seed frames were: heading and position of the old take
-    from .core import quat as Q
-    h_old = Q.yaw(rot_m[-model.seed_frames, 0])
-    p_old = root_m[-model.seed_frames]
-    h_new = Q.yaw(m.local_rot[0, 0])
-    turn = Q.from_yaw(np.array(h_old - h_new))
-    m_rot = m.local_rot.copy()
-    m_rot[:, 0] = Q.mul(turn[None], m.local_rot[:, 0])
-    rel = m.root_pos - m.root_pos[0] * np.array([1.0, 0.0, 1.0])
-    m_root = Q.rotate(turn[None], rel) + p_old * np.array([1.0, 0.0, 1.0])
-    full_rot = np.concatenate([rot_m[:-model.seed_frames], m_rot])
-    full_root = np.concatenate([root_m[:-model.seed_frames], m_root])
-    full_c = np.concatenate([retime.resample(rot, root, fps, model.fps, contacts)[2][:-model.seed_frames], m.contacts])
-    m.local_rot, m.root_pos, m.contacts = Q.continuity(full_rot, axis=0), full_root, full_c
+    # the continuation where the seed frames were: heading and position of the old take
+    old_c = retime.resample(rot, root, fps, model.fps, contacts)[2]
+    m.local_rot, m.root_pos, m.contacts = seam.splice(rot_m, root_m, old_c, m.local_rot, m.root_pos, m.contacts,
+                                                      model.seed_frames)
     m.info["continued_from"] = action.name
     new = bake.bake_motion(context, arm_obj, m, start_frame=start)
     n_frames = json.loads(new[bake.ACTION_KEY])["frames"]

@@ -379,3 +379,22 @@ def test_seam_is_inertialized_without_touching_the_seed():
     assert np.abs(p2[late:] - root[late:]).max() < 0.01
     d = quat.mul(quat.inv(r2[late:]), quat.continuity(rot, axis=0)[late:])
     assert np.degrees(2 * np.arccos(np.clip(np.abs(d[..., 0]), 0, 1))).max() < 1.0
+
+
+def test_splice_places_the_continuation_at_the_old_seed_frames():
+    """seam.splice: the continuation's first frame takes the heading and floor position of the old
+    take's first seed frame, the old frames before it are kept, the lengths add up."""
+    from dance_synth_addon.core import seam
+    rng = np.random.default_rng(4)
+    J, S = 4, 5
+    old_rot = quat.exp(rng.normal(0, 0.3, (20, J, 3)))
+    old_root = np.cumsum(rng.normal(0, 0.05, (20, 3)), axis=0) + [0, 0.9, 0]
+    new_rot = quat.exp(rng.normal(0, 0.3, (12, J, 3)))
+    new_root = np.cumsum(rng.normal(0, 0.05, (12, 3)), axis=0) + [3.0, 0.9, -2.0]
+    rot, root, c = seam.splice(old_rot, old_root, np.zeros((20, 2)), new_rot, new_root, np.ones((12, 2)), S)
+    assert rot.shape == (27, J, 4) and root.shape == (27, 3) and c.shape == (27, 2)
+    assert np.allclose(root[:15], old_root[:15]) and np.allclose(c[15:], 1.0)
+    assert np.allclose(root[15, [0, 2]], old_root[15, [0, 2]]) and abs(root[15, 1] - new_root[0, 1]) < 1e-12
+    assert abs(quat.yaw(rot[15, 0]) - quat.yaw(old_rot[15, 0])) < 1e-9
+    same = quat.mul(quat.inv(rot[:15]), old_rot[:15])
+    assert np.allclose(np.abs(same[..., 0]), 1.0)

@@ -44,3 +44,18 @@ def inertialize(local_rot, root_pos, at, fps, halflife_s=HALFLIFE_S):
     p0 = root[at - 1] + v_src / fps - root[at]
     root[at:] += (p0[None] + (v_src - v_dst + y * p0)[None] * t[:, None]) * np.exp(-y * t)[:, None]
     return quat.normalize(rot), root
+
+
+def splice(old_rot, old_root, old_contacts, new_rot, new_root, new_contacts, seed_frames):
+    """A take continued: old (T0, J, 4) / (T0, 3) / (T0, 2) ending in the seed frames the
+    continuation new (T1, ...) started from (its first seed_frames are those frames, re-encoded).
+    The continuation is turned and moved so its first frame has the heading and floor position of
+    old's first seed frame, then replaces old from there. -> (rot, root, contacts) of the whole take."""
+    S = seed_frames
+    turn = quat.from_yaw(np.array(quat.yaw(old_rot[-S, 0]) - quat.yaw(new_rot[0, 0])))
+    rot = np.array(new_rot, copy=True)
+    rot[:, 0] = quat.mul(turn[None], new_rot[:, 0])
+    flat = np.array([1.0, 0.0, 1.0])
+    root = quat.rotate(turn[None], new_root - new_root[0] * flat) + old_root[-S] * flat
+    full_rot = quat.continuity(np.concatenate([old_rot[:-S], rot]), axis=0)
+    return full_rot, np.concatenate([old_root[:-S], root]), np.concatenate([old_contacts[:-S], new_contacts])
