@@ -55,15 +55,6 @@ def fuzzed(raw, seed):
     return (mutate(raw, rng) for _ in range(N))
 
 
-def vl(v):
-    out = [v & 0x7F]
-    v >>= 7
-    while v:
-        out.insert(0, (v & 0x7F) | 0x80)
-        v >>= 7
-    return bytes(out)
-
-
 def main():
     tmp = tempfile.mkdtemp()
     rows = []
@@ -78,7 +69,7 @@ def main():
     def read_midi(p):
         return melody.notes_melody_line(*midi.read_notes(p), 30.0)
     rows.append(run_class("MIDI, mutated", fuzzed(open(os.path.join(tmp, "a.mid"), "rb").read(), 3), read_midi))
-    body = b"".join(vl(0x0FFFFFFF) + b"\x90\x3c\x40" for _ in range(60)) + b"\x00\xff\x2f\x00"
+    body = b"".join(midi.varlen(0x0FFFFFFF) + b"\x90\x3c\x40" for _ in range(60)) + b"\x00\xff\x2f\x00"
     far = b"MThd" + struct.pack(">IHHH", 6, 0, 1, 480) + b"MTrk" + struct.pack(">I", len(body)) + body
     rows.append(run_class(f"MIDI, delta times 0x0FFFFFFF ({len(far)} B)", [far], read_midi))
     csv = b"time_seconds,value\n" + b"".join(b"%d,%.3f\n" % (i, np.sin(i)) for i in range(30))

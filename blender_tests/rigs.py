@@ -42,31 +42,9 @@ def mixamo_heads(arm_angle_deg=0.0, scale=1.1):
 
 
 def build_mixamo(context, name="MixamoRig", arm_angle_deg=0.0, prefix="mixamorig:", rotation_mode="QUATERNION"):
-    heads = mixamo_heads(arm_angle_deg)
-    arm = bpy.data.armatures.new(name)
-    obj = bpy.data.objects.new(name, arm)
-    context.scene.collection.objects.link(obj)
-    context.view_layer.objects.active = obj
-    children = {}
-    for n, p in MIXAMO:
-        children.setdefault(p, []).append(n)
-    with context.temp_override(active_object=obj, object=obj):
-        bpy.ops.object.mode_set(mode="EDIT")
-        for n, p in MIXAMO:
-            eb = arm.edit_bones.new(prefix + n)
-            eb.head = heads[n].tolist()
-            kids = children.get(n)
-            tail = heads[kids[0]] if kids else heads[n] + (heads[n] - heads[p]) * 0.3
-            if n == "Hips":
-                tail = heads["Spine"]
-            eb.tail = tail.tolist()
-            if p:
-                eb.parent = arm.edit_bones[prefix + p]
-        bpy.ops.object.mode_set(mode="OBJECT")
-    context.view_layer.update()
-    for pb in obj.pose.bones:
-        pb.rotation_mode = rotation_mode
-    return obj
+    heads = {prefix + k: v for k, v in mixamo_heads(arm_angle_deg).items()}
+    joints = [(prefix + n, prefix + p if p else None) for n, p in MIXAMO]
+    return build_from_heads(context, name, joints, heads, rotation_mode=rotation_mode)
 
 
 def build_metarig(context):
@@ -167,6 +145,7 @@ def build_from_heads(context, name, joints, heads, to_data=None, rotation_mode="
             if p:
                 eb.parent = arm.edit_bones[p]
         bpy.ops.object.mode_set(mode="OBJECT")
+    context.view_layer.update()
     for pb in obj.pose.bones:
         pb.rotation_mode = rotation_mode
     return obj
@@ -178,6 +157,7 @@ def mixamo_as_fbx_imports(context, name="MixamoFBX"):
     heads = {"mixamorig:" + k: v for k, v in mixamo_heads().items()}
     joints = [("mixamorig:" + n, "mixamorig:" + p if p else None) for n, p in MIXAMO]
     obj = build_from_heads(context, name, joints, heads, to_data=lambda p: np.array([p[0], p[2], -p[1]]) * 100.0)
+    context.view_layer.update()
     obj.rotation_euler = (math.pi / 2, 0.0, 0.0)
     obj.scale = (0.01, 0.01, 0.01)
     skin_boxes(context, obj)

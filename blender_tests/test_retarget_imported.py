@@ -57,28 +57,6 @@ def test_detect_and_retarget_with_defaults(dance, kind):
     assert m["stretch"] < 0.01
 
 
-def test_headless_job_opens_a_blend_and_retargets_onto_its_character(dance, tmp_path):
-    """`--blend file --rig NAME`: the saved character dances and is rendered (PNG frames)."""
-    import os
-    from dance_synth_addon import cli
-    rig = rigs.imported_character("mixamo_fbx", str(tmp_path))
-    name = rig.name
-    saved = str(tmp_path / "character.blend")
-    bpy.ops.wm.save_as_mainfile(filepath=saved)
-    before = os.path.getmtime(saved)
-    frames = str(tmp_path / "frames") + "/"
-    log = []
-    code = cli.run(["generate", "--blend", saved, "--rig", name, "--style", "rumba", "--seconds", "1.2",
-                    "--render", frames, "--resolution", "160x90", "--save", str(tmp_path / "out.blend")], log=log.append)
-    assert code == 0, log
-    assert any(m.startswith("retargeted onto " + name) for m in log)
-    pngs = sorted(os.listdir(frames))
-    assert len(pngs) == bpy.context.scene.frame_end - bpy.context.scene.frame_start + 1 and pngs[0].endswith(".png")
-    assert os.path.getmtime(saved) == before                       # the input file is untouched
-    assert cli.run(["generate", "--blend", saved, "--rig", name, "--style", "rumba", "--seconds", "1.2",
-                    "--save", saved], log=log.append) == 2         # and may not be the output
-
-
 def test_unnamed_joints_take_a_hand_made_map_saved_and_loaded(dance, tmp_path):
     """glTF rigs can come with Node_N joint names: Detect can only guess (and says so), a map made
     by hand, saved and loaded as JSON, retargets as well as a preset does."""
@@ -106,3 +84,26 @@ def test_unnamed_joints_take_a_hand_made_map_saved_and_loaded(dance, tmp_path):
     assert bpy.ops.dance_synth.retarget() == {"FINISHED"}
     m = rig_checks.measure(bpy.context.scene, arm, rig, rig.animation_data.action)
     assert m["limb_mean"] < 12.0 and m["tilt_mean"] < 15.0 and m["lowest"] > -0.03 and m["stretch"] < 0.01
+
+
+def test_headless_job_opens_a_blend_and_retargets_onto_its_character(dance, tmp_path):
+    """`--blend file --rig NAME`: the saved character dances and is rendered (PNG frames). Last in
+    the module: opening the file replaces the scene the other tests share."""
+    import os
+    from dance_synth_addon import cli
+    rig = rigs.imported_character("mixamo_fbx", str(tmp_path))
+    name = rig.name
+    saved = str(tmp_path / "character.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=saved)
+    before = os.path.getmtime(saved)
+    frames = str(tmp_path / "frames") + "/"
+    log = []
+    code = cli.run(["generate", "--blend", saved, "--rig", name, "--style", "rumba", "--seconds", "1.2",
+                    "--render", frames, "--resolution", "160x90", "--save", str(tmp_path / "out.blend")], log=log.append)
+    assert code == 0, log
+    assert any(m.startswith("retargeted onto " + name) for m in log)
+    pngs = sorted(os.listdir(frames))
+    assert len(pngs) == bpy.context.scene.frame_end - bpy.context.scene.frame_start + 1 and pngs[0].endswith(".png")
+    assert os.path.getmtime(saved) == before                       # the input file is untouched
+    assert cli.run(["generate", "--blend", saved, "--rig", name, "--style", "rumba", "--seconds", "1.2",
+                    "--save", saved], log=log.append) == 2         # and may not be the output

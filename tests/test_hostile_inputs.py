@@ -30,18 +30,9 @@ def peak_mb(fn):
         tracemalloc.stop()
 
 
-def vl(v):
-    out = [v & 0x7F]
-    v >>= 7
-    while v:
-        out.insert(0, (v & 0x7F) | 0x80)
-        v >>= 7
-    return bytes(out)
-
-
 def midi_bytes(events, tpq=480):
     """events: (delta ticks, event bytes) -> a format-0 MIDI file."""
-    body = b"".join(vl(d) + e for d, e in events) + b"\x00\xff\x2f\x00"
+    body = b"".join(midi.varlen(d) + e for d, e in events) + b"\x00\xff\x2f\x00"
     return b"MThd" + struct.pack(">IHHH", 6, 0, 1, tpq) + b"MTrk" + struct.pack(">I", len(body)) + body
 
 

@@ -16,12 +16,15 @@ MAX_SECONDS = 3 * 3600       # as audio.MAX_SECONDS: the longest song read
 def read_notes(path):
     """path -> (onset times in seconds, velocities 1..127), sorted by time."""
     path = os.fspath(path)
+    return parse_notes(_read(path), path)
+
+
+def _read(path):
     try:
         with open(path, "rb") as f:
-            raw = f.read()
+            return f.read()
     except OSError as e:
         raise MidiError(f"{path}: cannot read ({e.strerror})") from None
-    return parse_notes(raw, path)
 
 
 def _varlen(raw, pos, name):
@@ -51,12 +54,7 @@ def read_beats(path):
     """path -> core.beats.Beats from the file's tempo map and time signature (its first one: beats
     of the signature's note value, bars of its numerator), over the song's notes."""
     path = os.fspath(path)
-    try:
-        with open(path, "rb") as f:
-            raw = f.read()
-    except OSError as e:
-        raise MidiError(f"{path}: cannot read ({e.strerror})") from None
-    return parse_beats(raw, path)
+    return parse_beats(_read(path), path)
 
 
 def parse_beats(raw, name="<midi>"):
@@ -185,6 +183,16 @@ def _ticks_to_seconds(ticks, tempos, tpq, sec_per_tick_fixed):
     return out
 
 
+def varlen(v):
+    """A MIDI variable-length quantity: 7 bits a byte, high bit set on all but the last."""
+    out = [v & 0x7F]
+    v >>= 7
+    while v:
+        out.insert(0, (v & 0x7F) | 0x80)
+        v >>= 7
+    return bytes(out)
+
+
 def write_notes(path, notes, tpq=480, tempo_us=500000):
     """Write a format-0 MIDI file from (start_s, duration_s, channel, pitch, velocity) tuples."""
     ev = []
@@ -193,18 +201,10 @@ def write_notes(path, notes, tpq=480, tempo_us=500000):
         ev.append((int(round((start + dur) * 1e6 / tempo_us * tpq)), 0, 0x80 | ch, pitch, 0))
     ev.sort()
 
-    def vl(v):
-        out = [v & 0x7F]
-        v >>= 7
-        while v:
-            out.insert(0, (v & 0x7F) | 0x80)
-            v >>= 7
-        return bytes(out)
-
     body = b"\x00\xff\x51\x03" + tempo_us.to_bytes(3, "big")
     last = 0
     for tick, _, st, a, b in ev:
-        body += vl(tick - last) + bytes([st, a, b])
+        body += varlen(tick - last) + bytes([st, a, b])
         last = tick
     body += b"\x00\xff\x2f\x00"
     data = b"MThd" + struct.pack(">IHHH", 6, 0, 1, tpq) + b"MTrk" + struct.pack(">I", len(body)) + body
