@@ -9,6 +9,7 @@ from .skeleton import fk, fk_update
 
 BLEND_FRAMES = 4
 MIN_CONTACT_FRAMES = 3
+SWING_CLEARANCE = 0.025    # m: a swinging foot's toes stay this far over the floor (see lock_feet)
 
 
 def two_bone_ik(a, b, c, t, a_gr, b_gr, a_lr, b_lr, hinge=None, eps=1e-4):
@@ -67,12 +68,14 @@ def leg_chains(skel):
     return [tuple(skel.index[side + n] for n in ("UpLeg", "Leg", "Foot", "Toe")) for side in ("Left", "Right")]
 
 
-def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=None):
+def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=None, clearance=SWING_CLEARANCE):
     """Pin feet during contacts; returns a new local_rot (root path unchanged).
 
     legs: [(hip, knee, ankle, toe or None)] per contact column (default: the dance skeleton's);
     hinges: per leg (T, 3) world knee bend axes for straight legs (default: the dance skeleton's
-    knee axis, -X of the knee frame). Works on any Skeleton (a retarget target in rest-relative form too).
+    knee axis, -X of the knee frame); clearance: toe height kept over the floor while a foot is not
+    in contact (0: toes only kept above the floor). Works on any Skeleton (a retarget target in
+    rest-relative form too).
     """
     rot = np.array(local_rot, copy=True)
     T = rot.shape[0]
@@ -113,25 +116,29 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
         rot[need, ankle] = quat.mul(quat.inv(grot[need, skel.parents[ankle]]), ankle_world[need])
         fk_update(skel, rot, pos, grot, hip)
         if toe is not None:
-            rot = _lift_toes(skel, rot, pos, grot, ankle, toe, floor)
+            # a foot off the floor keeps its toes SWING_CLEARANCE up (eased to 0 around contacts):
+            # measured, swing feet brushing the floor made most of the sliding (4-16x the real dances')
+            lift_floor = floor + clearance * (1.0 - weight)
+            rot = _lift_toes(skel, rot, pos, grot, ankle, toe, lift_floor)
             fk_update(skel, rot, pos, grot, hip)
     return quat.continuity(rot, axis=0)
 
 
 def _lift_toes(skel, rot, pos, grot, ankle, toe, floor):
-    """Pitch the foot up where its toe (joint or tip) would go below the floor; pos/grot the
-    world pose of rot."""
+    """Pitch the foot up where its toe (joint or tip) would go below the floor (a height, or one per
+    frame); pos/grot the world pose of rot."""
     name = skel.names[toe]
     tip = pos[:, toe] + (quat.rotate(grot[:, toe], np.broadcast_to(skel.tips[name], pos[:, toe].shape))
                          if name in skel.tips else 0.0)
     low = np.minimum(pos[:, toe, 1], tip[:, 1] if np.ndim(tip) else pos[:, toe, 1])
+    floor = np.broadcast_to(np.asarray(floor, np.float64), low.shape)
     bad = low < floor - 1e-4
     if not np.any(bad):
         return rot
     far = np.where((tip[:, 1] < pos[:, toe, 1])[:, None], tip, pos[:, toe]) if np.ndim(tip) else pos[:, toe]
     v = far[bad] - pos[bad, ankle]
     L = np.linalg.norm(v, axis=-1)
-    want_y = np.clip(floor - pos[bad, ankle, 1], -L, L)
+    want_y = np.clip(floor[bad] - pos[bad, ankle, 1], -L, L)
     horiz = v * np.array([1.0, 0.0, 1.0])
     hn = np.linalg.norm(horiz, axis=-1, keepdims=True)
     horiz = np.where(hn > 1e-9, horiz / np.maximum(hn, 1e-9), np.array([0.0, 0.0, 1.0]))
