@@ -120,4 +120,7 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from report import results
+    with results("RESULTS_hostile.md", "Hostile and mistyped inputs", "python benchmarks/hostile_inputs.py"):
+        main()
