@@ -21,7 +21,6 @@ def main():
     ap.add_argument("--out", default=os.path.join(ROOT, "docs", "retarget"))
     args = ap.parse_args()
     import bpy
-    import numpy as np
     import dance_synth_addon
     from dance_synth_addon import dance_scene, render
     import rig_checks

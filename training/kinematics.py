@@ -1,6 +1,7 @@
-"""Torch twin of features.decode + skeleton.fk for the feet, and EDGE's PFC on it: the
-differentiable foot-contact term of finetune_control.py (--foot-weight). tests/test_training.py
-checks both against the numpy decode, fk and evaluate.pfc."""
+"""Torch twin of features.decode + skeleton.fk for the feet, and EDGE's PFC on it: differentiable
+foot positions for a training loss (a foot-contact term was tried in the fine-tune and not shipped:
+docs/experiments.md; evaluate.pfc reads FOOT_JOINTS from here). tests/test_training.py checks both
+against the numpy decode, fk and evaluate.pfc."""
 import torch
 
 from dance_synth_addon.core import features
