@@ -236,7 +236,7 @@ def test_prune_drops_dead_and_constant_units_exactly(tmp_path):
 
 
 def test_distill_kl_is_the_gaussian_kl():
-    from training.model import distill_kl
+    from training.experiments.prune import distill_kl
     g = torch.Generator().manual_seed(0)
     mu, t_mu = torch.randn(2, 5, 7, generator=g), torch.randn(2, 5, 7, generator=g)
     ls, t_ls = torch.randn(2, 5, 7, generator=g) * 0.5, torch.randn(2, 5, 7, generator=g) * 0.5
@@ -261,12 +261,12 @@ def test_prune_then_distil_trains_and_exports(tmp_path, data_dir):
     assert np.isfinite(val_src) and np.isfinite(val_pruned)
     with pytest.raises(SystemExit, match="exists"):        # never overwrites a run
         prune.main([src, "--run-dir", small, "--data-dir", data_dir, "--channels", "8", "--code", "16"])
-    hist = train.main(["--run-dir", small, "--data-dir", data_dir])
+    hist = prune.train_pruned(small, data_dir)
     assert len(hist) == 2 and all(np.isfinite(h["train_kl"]) and h["train_kl"] >= 0 for h in hist)
     out = str(tmp_path / "small.npz")
     export.export(os.path.join(small, "last.pt"), out, data_dir, log=lambda *_: None)
     model = synth.Model(out)
-    assert model.cfg["channels"] == 8 and model.cfg["code"] == 16 and model.cfg["teacher"]
+    assert model.cfg["channels"] == 8 and model.cfg["code"] == 16 and "teacher" not in model.cfg
     m = synth.generate("waltz", 1.0, seed=0, model=model)[0]
     assert np.all(np.isfinite(m.local_rot))
 

@@ -30,8 +30,6 @@ class Config:
     noise_sigma: float = 0.05       # on input and target, in normalised units
     input_dropout: float = 0.4
     grad_clip: float = 1.0
-    teacher: str = ""               # weights file (path from the repo root) to distil from; "" = none
-    distill_weight: float = 0.0     # x KL(teacher || model) per frame, added to the loss
     max_minutes: float = 0.0        # stop (with a checkpoint) after this wall time; 0 = no limit
     seed: int = 0
     styles: tuple = ("waltz", "rumba", "chacha", "tango", "modern", "salsa")

@@ -108,29 +108,6 @@ def losses(mu, log_sigma, logits, target, mask, cfg):
     return total, {"nll": float(nll.detach()), "smooth": float(smooth.detach()), "bce": float(bce.detach())}
 
 
-def distill_kl(mu, log_sigma, t_mu, t_log_sigma, mask):
-    """KL(teacher || model) of the two diagonal Gaussians, per dimension, averaged over masked frames:
-    the expected NLL of the teacher's samples less its entropy (so data NLL and this add alike)."""
-    kl = (log_sigma - t_log_sigma + 0.5 * (torch.exp(2 * (t_log_sigma - log_sigma))
-                                           + ((t_mu - mu) / log_sigma.exp()) ** 2) - 0.5)
-    w = mask / mask.sum().clamp_min(1.0)
-    return (kl.mean(-1) * w).sum()
-
-
-def load_teacher(path, norm_mean, norm_std):
-    """The frozen model of weights file `path`, to distil from; it must read frames normalised as the
-    student's (same statistics), or its predictions mean something else."""
-    import numpy as np
-    from dance_synth_addon.core import weights as wmod
-    tensors, meta = wmod.load(path)
-    if not (np.allclose(meta["norm_mean"], norm_mean) and np.allclose(meta["norm_std"], norm_std)):
-        raise SystemExit(f"teacher {path} was trained on other normalisation statistics")
-    teacher = from_weights(tensors, meta)
-    for p in teacher.parameters():
-        p.requires_grad_(False)
-    return teacher
-
-
 def from_weights(tensors, meta):
     """A TCLSTM (eval mode) holding the tensors of a weights file (core/weights.py format)."""
     from training.config import Config

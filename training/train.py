@@ -22,7 +22,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from training import config as config_mod  # noqa: E402
 from training import data as data_mod  # noqa: E402
-from training.model import TCLSTM, distill_kl, load_teacher, losses  # noqa: E402
+from training.model import TCLSTM, losses  # noqa: E402
 from dance_synth_addon.core import melody  # noqa: E402
 
 
@@ -148,7 +148,10 @@ def plot(history, path):
     plt.close(fig)
 
 
-def main(argv=None):
+def main(argv=None, extra_loss=None):
+    """extra_loss: None, or a function (checkpoint or None, stats, log) -> None or term, where term(x_clean,
+    c, mu, log_sigma, mask) -> (weighted loss tensor, float to log as train_<name>, name): how an
+    experiment adds to the loss (training/experiments/prune.py distils with it); the shipped recipe adds nothing."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="cpu", choices=sorted(config_mod.PRESETS))
     ap.add_argument("--run-dir", default="runs/cpu", help="checkpoint, logs and loss curves go here")
@@ -207,10 +210,7 @@ def main(argv=None):
     model = TCLSTM(cfg, D, len(cfg.styles))
     opt = torch.optim.RMSprop(model.parameters(), lr=cfg.lr)
     history, start_epoch = restore(resume, model, opt)
-    teacher = None
-    if cfg.teacher and cfg.distill_weight > 0:
-        teacher = load_teacher(os.path.join(ROOT, cfg.teacher), stats["mean"], stats["std"])
-        log(f"distilling from {cfg.teacher} (weight {cfg.distill_weight})")
+    term = extra_loss(resume, stats, log) if extra_loss is not None else None
     # the last block's residual 1x1 conv feeds nothing (only skips are summed): tell DDP
     net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if ddp else model
     n_params = sum(p.numel() for p in model.parameters())
@@ -257,8 +257,6 @@ def main(argv=None):
         if tqdm is not None and rank == 0:
             it = tqdm(it, desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False, file=sys.stderr)
         sums = {"nll": 0.0, "smooth": 0.0, "bce": 0.0}
-        if teacher is not None:
-            sums["kl"] = 0.0
         for k in it:
             bw = wins[k * cfg.batch:(k + 1) * cfg.batch]
             x, c, y, m = batch_from(train, bw, cfg, rng)
@@ -266,12 +264,11 @@ def main(argv=None):
             x = torch.nn.functional.dropout(x, cfg.input_dropout, training=True)
             mu, ls, lg, _ = net(x, c)
             loss, parts = losses(mu, ls, lg, y, m, cfg)
-            if teacher is not None:  # the teacher reads the frames without dropout, as at run time
-                with torch.no_grad():
-                    t_mu, t_ls, _, _ = teacher(x_clean, c)
-                kl = distill_kl(mu, ls, t_mu, t_ls, m)
-                loss = loss + cfg.distill_weight * kl
-                parts["kl"] = float(kl.detach())
+            if term is not None:
+                extra, value, name = term(x_clean, c, mu, ls, m)
+                loss = loss + extra
+                parts[name] = value
+                sums.setdefault(name, 0.0)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
@@ -283,9 +280,9 @@ def main(argv=None):
         history.append({"epoch": epoch + 1, "lr": lr, "train_nll": sums["nll"], "train_smooth": sums["smooth"],
                         "train_bce": sums["bce"], "val_nll": val, "wall_min": wall / 60.0})
         kl_msg = ""
-        if "kl" in sums:
-            history[-1]["train_kl"] = sums["kl"]
-            kl_msg = f"  kl {sums['kl']:.4f}"
+        for name in set(sums) - {"nll", "smooth", "bce"}:
+            history[-1][f"train_{name}"] = sums[name]
+            kl_msg += f"  {name} {sums[name]:.4f}"
         log(f"epoch {epoch + 1:4d}/{cfg.epochs}  lr {lr:.1e}  train nll {sums['nll']:+.4f}  smooth {sums['smooth']:.4f}  "
             f"bce {sums['bce']:.4f}{kl_msg}  val nll {val:+.4f}  {wall / 60:.1f} min")
         save(epoch + 1)

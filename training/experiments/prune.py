@@ -289,8 +289,7 @@ def main(argv=None):
         raise SystemExit(f"{a.weights} has {src_cfg.channels} channels and code {src_cfg.code}: cannot keep "
                          f"{a.channels} and {a.code}")
     cfg = dataclasses.replace(src_cfg, preset=src_cfg.preset + "-pruned", channels=a.channels, code=a.code,
-                              epochs=a.epochs, lr=a.lr, distill_weight=a.distill_weight,
-                              teacher=os.path.relpath(os.path.abspath(a.weights), ROOT) if a.distill_weight > 0 else "",
+                              epochs=a.epochs, lr=a.lr,
                               notes={**src_cfg.notes, "pruned_from": os.path.basename(a.weights),
                                      "pruned_from_sha256": _sha256(a.weights)})
     skel, seqs, summary = data_mod.load_dataset(cfg.fps, a.data_dir, log=lambda *_: None)
@@ -320,14 +319,66 @@ def main(argv=None):
     state = {"config": cfg.to_dict(), "model": student.state_dict(), "optimizer": opt.state_dict(),
              "epoch": 0, "history": [], "stats": stats, "skeleton": meta["skeleton"],
              "feature_dim": teacher.feat_dim, "data_summary": meta["data_summary"], "wall_seconds": 0.0,
-             "pruned": {"source": a.weights, "refit": a.refit, "source_val_nll": val_src, "val_nll": val_new}}
+             "pruned": {"source": a.weights, "refit": a.refit, "source_val_nll": val_src, "val_nll": val_new,
+                        "teacher": os.path.relpath(os.path.abspath(a.weights), ROOT) if a.distill_weight > 0 else "",
+                        "distill_weight": a.distill_weight}}
     path = os.path.join(a.run_dir, "last.pt")
     if os.path.exists(path):
         raise SystemExit(f"{path} exists: pruning would overwrite a run")
     torch.save(state, path)
-    print(f"wrote {path}: fine-tune it with training/train.py --run-dir {a.run_dir}")
+    print(f"wrote {path}: fine-tune it with training/experiments/prune.py --train {a.run_dir}")
     return val_src, val_new
 
 
+def distill_kl(mu, log_sigma, t_mu, t_log_sigma, mask):
+    """KL(teacher || model) of the two diagonal Gaussians, per dimension, averaged over masked frames:
+    the expected NLL of the teacher's samples less its entropy (so data NLL and this add alike)."""
+    kl = (log_sigma - t_log_sigma + 0.5 * (torch.exp(2 * (t_log_sigma - log_sigma))
+                                           + ((t_mu - mu) / log_sigma.exp()) ** 2) - 0.5)
+    w = mask / mask.sum().clamp_min(1.0)
+    return (kl.mean(-1) * w).sum()
+
+
+def load_teacher(path, norm_mean, norm_std):
+    """The frozen model of weights file `path`, to distil from; it must read frames normalised as the
+    student's (same statistics), or its predictions mean something else."""
+    import numpy as np
+    from dance_synth_addon.core import weights as wmod
+    tensors, meta = wmod.load(path)
+    if not (np.allclose(meta["norm_mean"], norm_mean) and np.allclose(meta["norm_std"], norm_std)):
+        raise SystemExit(f"teacher {path} was trained on other normalisation statistics")
+    teacher = from_weights(tensors, meta)
+    for p in teacher.parameters():
+        p.requires_grad_(False)
+    return teacher
+
+
+def distillation(resume, stats, log):
+    """train.main's extra_loss: KL(source || student) from the checkpoint's "pruned" record; the
+    source reads the frames without input dropout, as at run time."""
+    rec = (resume or {}).get("pruned", {})
+    if not rec.get("teacher") or not rec.get("distill_weight"):
+        return None
+    teacher = load_teacher(os.path.join(ROOT, rec["teacher"]), stats["mean"], stats["std"])
+    w = float(rec["distill_weight"])
+    log(f"distilling from {rec['teacher']} (weight {w})")
+
+    def term(x_clean, c, mu, ls, mask):
+        with torch.no_grad():
+            t_mu, t_ls, _, _ = teacher(x_clean, c)
+        kl = distill_kl(mu, ls, t_mu, t_ls, mask)
+        return w * kl, float(kl.detach()), "kl"
+    return term
+
+
+def train_pruned(run_dir, data_dir=data_mod.DATA_DIR, limit_seqs=0):
+    """Fine-tune a pruned checkpoint with train.py and the distillation term (resumable)."""
+    argv = ["--run-dir", run_dir, "--data-dir", data_dir] + (["--limit-seqs", str(limit_seqs)] if limit_seqs else [])
+    return train_mod.main(argv, extra_loss=distillation)
+
+
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) == 3 and sys.argv[1] == "--train":
+        train_pruned(sys.argv[2])
+    else:
+        main()
