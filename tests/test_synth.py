@@ -398,16 +398,3 @@ def test_splice_places_the_continuation_at_the_old_seed_frames():
     assert abs(quat.yaw(rot[15, 0]) - quat.yaw(old_rot[15, 0])) < 1e-9
     same = quat.mul(quat.inv(rot[:15]), old_rot[:15])
     assert np.allclose(np.abs(same[..., 0]), 1.0)
-
-
-def test_root_travel_draws_are_scaled_and_nothing_else():
-    """SmoothNoise's dim_scale scales those dimensions' draws only: the same stream otherwise."""
-    from dance_synth_addon.core import features
-    dims = features.root_travel_dims()
-    scale = np.ones(10)
-    scale[dims] = 0.5
-    a = noise.SmoothNoise([np.random.default_rng(3)], 10, 0.9, 2)
-    b = noise.SmoothNoise([np.random.default_rng(3)], 10, 0.9, 2, scale)
-    x, y = np.stack([a.next() for _ in range(70)]), np.stack([b.next() for _ in range(70)])
-    keep = [d for d in range(10) if d not in dims]
-    assert np.allclose(x[..., keep], y[..., keep]) and np.allclose(0.5 * x[..., dims], y[..., dims], atol=1e-6)

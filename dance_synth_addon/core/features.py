@@ -31,12 +31,6 @@ def layout(n_joints):
     return out
 
 
-def root_travel_dims():
-    """The feature indices of the root's travel per frame (dx, dz in the previous heading frame)."""
-    a = layout(1)["root"][0]
-    return [a + 1, a + 2]
-
-
 def melody_speed_index(skel):
     """(M, 3) feature indices of the velocity of each melody-line joint (skeleton.MELODY_JOINTS):
     the norm of each row, summed, is the frame's unsmoothed dance melody value (m/s)."""

@@ -62,7 +62,6 @@ class Model:
         self.seeds = tensors.get("seeds")
         self.seed_styles = tensors.get("seed_styles")
         self.D = self.net.D
-        self.travel_dims = features.root_travel_dims()       # the root's dx, dz per frame
 
     def style_index(self, style):
         if style not in self.styles:

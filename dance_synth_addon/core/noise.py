@@ -21,14 +21,12 @@ class SmoothNoise:
     responses over the chunk (_chunk_filters): two numpy calls per chunk instead of five per frame.
     """
 
-    def __init__(self, rngs, dim, rho, order, dim_scale=None):
-        """dim_scale: (dim,) factors on each dimension's draws (None: all 1)."""
+    def __init__(self, rngs, dim, rho, order):
         if not 0.0 <= rho < 1.0:
             raise InputError(f"noise_correlation must be in [0, 1), got {rho}")
         if order not in (1, 2):
             raise InputError(f"noise order must be 1 or 2, got {order}")
         self.rngs, self.dim, self.rho, self.order = rngs, dim, float(rho), order
-        self.dim_scale = None if dim_scale is None else np.asarray(dim_scale, np.float64)
         self.b = np.sqrt(1.0 - rho ** 2)
         self.scale = np.sqrt((1.0 - rho ** 2) ** 3 / (1.0 + rho ** 2)) if order == 2 else 1.0
         self.A, self.a = _chunk_filters(self.rho, order, WHITE_CHUNK)
@@ -57,10 +55,7 @@ class SmoothNoise:
             self.s = [(self.A[0][-1] @ w + self.a[0][-1] @ start).reshape(K, dim), out[-1].reshape(K, dim)]
         else:
             self.s = [out[-1].reshape(K, dim)]
-        out = (out * self.scale).reshape(N, K, dim)
-        if self.dim_scale is not None:
-            out *= self.dim_scale
-        self._out = out.astype(np.float32)
+        self._out = (out * self.scale).astype(np.float32).reshape(N, K, dim)
         self._row = 0
 
     def next(self):

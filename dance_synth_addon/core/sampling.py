@@ -13,7 +13,6 @@ from .noise import NOISE_CORRELATION, NOISE_ORDER, SmoothNoise
 
 COND_CHUNK = 64                # frames of control-conv terms computed at once (640 KB: stays in L2)
 PROGRESS_EVERY = 64            # frames between the loop's yields (progress, cancel, finiteness check)
-ROOT_TRAVEL_NOISE = 0.5        # the draws on the root's per-frame travel (dx, dz) at half size: see sample_frames
 
 
 @dataclass(frozen=True)
@@ -86,11 +85,7 @@ def sample_frames(model, style, X, targets, rngs, st, record=None, name="take"):
     if record is not None:
         record.C[:, :] = static_in
     state = net.init_state(B)
-    # the root's travel per frame is integrated into its path, so smooth (correlated) draws on it add up
-    # to a drift: measured, salsa's takes travelled 5.1 m in 30 s (real 1.6-2.2), 2.6 m at half size
-    dim_scale = np.ones(Dc)
-    dim_scale[model.travel_dims] = ROOT_TRAVEL_NOISE
-    noise = SmoothNoise(rngs, Dc, st.noise_correlation, st.noise_order, dim_scale)
+    noise = SmoothNoise(rngs, Dc, st.noise_correlation, st.noise_order)
     zero_logits = np.zeros((B, 2), np.float32)
     cond_rows = np.zeros((B, static_terms.shape[1]), np.float32) if B > 1 else None
     temperature = st.temperature
