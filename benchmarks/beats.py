@@ -5,7 +5,8 @@
 2. Per style, music-driven takes (the example song; the style's validation songs where the data
    has them), Beat Sync 0 vs 1: Bailando's beat-alignment score against the song's beats minus the
    same score against beats shifted by a random 0.25-0.75 beat (the off-beat control), rhythm hit
-   rate (a motion beat within 100 ms of a music beat), melody r, foot skating and FID_k as ratios
+   rate (a motion beat within 100 ms of a music beat), melody r (the 0.15 s lines, and both lines
+   smoothed over 1 s: the energy trend without the beat-scale pulses), foot skating and FID_k as ratios
    to the style's validation dances (benchmarks/quality_styles.py's measures).
 3. docs/beat_sync.png: one take's music beats, motion beats and foot contacts, off and on.
 Writes benchmarks/RESULTS_beats.md.
@@ -67,8 +68,8 @@ def main():
     songs.append(("example song x6 (4 min)", four, ex_sr))
     lines = ["## Beat tracker vs librosa", ""] + tracker_rows(songs)
     rng = np.random.default_rng(0)
-    out = ["| style | song | beat sync | BAS | off-beat control | BAS - control | hit rate | melody r | foot skating (x real) "
-           "| FID_k (x real) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    out = ["| style | song | beat sync | BAS | off-beat control | BAS - control | hit rate | melody r | melody r, 1 s trend "
+           "| foot skating (x real) | FID_k (x real) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     plot_case = None
     for style in model.styles:
         val = [d for d in seqs if d["style"] == style and d["valid"] and not d["mirrored"]]
@@ -96,7 +97,9 @@ def main():
                     music = b.times[b.times > model.seed_frames / fps]
                     off = music + rng.uniform(0.25, 0.75) * 60.0 / b.tempo
                     k = np.array(Q.kinetic_windows(pos[model.seed_frames:], fps))
-                    vals.append([bas(mb, music), bas(mb, off), E.rhythm_hit_rate(mb, music), m.info.get("melody_r", np.nan),
+                    S = model.seed_frames
+                    trend = np.corrcoef(melody.gaussian_smooth(m.requested[S:], fps), melody.gaussian_smooth(m.melody[S:], fps))[0, 1]
+                    vals.append([bas(mb, music), bas(mb, off), E.rhythm_hit_rate(mb, music), m.info.get("melody_r", np.nan), trend,
                                  Q.skating(skel, pos, grot, fps) / real_skate if real_skate else np.nan,
                                  E.frechet(k, ref) / unit if ref is not None else np.nan])
                     if plot_case is None and style == "waltz" and song == "example" and seed == 0:
@@ -107,7 +110,7 @@ def main():
                 mean = np.nanmean(v, axis=0)
                 out.append(f"| {style} | {song} | {'on' if sync else 'off'} | {mean[0]:.3f} | {mean[1]:.3f} | "
                            f"{mean[0] - mean[1]:+.3f} ± {np.std(v[:, 0] - v[:, 1]):.3f} | {mean[2]:.2f} | {mean[3]:.2f} | "
-                           f"{Q.f2(mean[4])} | {Q.f2(mean[5], 1)} |")
+                           f"{mean[4]:.2f} | {Q.f2(mean[5])} | {Q.f2(mean[6], 1)} |")
         print(style, "done", flush=True)
     lines += ["", "## Dance on the beat, Beat Sync off vs on", "",
               f"Music-driven takes of the song's first 40 s, {args.seeds} seeds; mean (± std over seeds of BAS - control).",
