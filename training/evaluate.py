@@ -40,11 +40,11 @@ sys.path.insert(0, ROOT)
 from training import data as data_mod  # noqa: E402
 from training.kinematics import FOOT_JOINTS  # noqa: E402
 from dance_synth_addon.core import features, melody, synth  # noqa: E402
+from dance_synth_addon.core.beatsync import motion_beats  # noqa: E402,F401 - Bailando's motion beats, one implementation
 from dance_synth_addon.core.skeleton import fk, FEET, MELODY_JOINTS  # noqa: E402
 
 HIT_TOLERANCE_S = 0.1        # rhythm hit rate: a motion beat within this of a music beat is a hit
 BAS_SIGMA_S = 3.0 / 60.0     # Bailando: sigma = 3 frames at 60 fps
-BEAT_SMOOTH_S = 5.0 / 60.0   # Bailando smooths the joint speed with sigma = 5 frames at 60 fps
 
 
 @dataclasses.dataclass
@@ -117,14 +117,6 @@ def geometric_features(skel, pos):
 
 def melody_line(skel, pos, fps):
     return melody.dance_melody_line(pos, fps, skel.idx(MELODY_JOINTS))
-
-
-def motion_beats(pos, fps):
-    """Beat times (s): local minima of the mean joint speed, Gaussian-smoothed (Bailando)."""
-    v = np.linalg.norm(np.diff(pos, axis=0), axis=-1).mean(-1)
-    v = melody.gaussian_smooth(v, BEAT_SMOOTH_S * fps)
-    k = np.where((v[1:-1] < v[:-2]) & (v[1:-1] < v[2:]))[0] + 1
-    return (k + 1) / fps
 
 
 def beat_align_score(motion_b, music_b, sigma=BAS_SIGMA_S):

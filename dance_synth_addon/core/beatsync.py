@@ -8,7 +8,7 @@ music: a step on every beat, every other beat, or every half beat, whichever is 
 """
 import numpy as np
 
-from . import melody, quat
+from . import melody, retime
 
 MAX_STRETCH = 1.25        # local tempo change at most 25 % faster or slower
 BEAT_SMOOTH_S = 5.0 / 60.0   # Bailando smooths the joint speed with sigma = 5 frames at 60 fps
@@ -93,20 +93,6 @@ def pchip(x, y, xq):
     return h00 * y[i] + h10 * h[i] * m[i] + h01 * y[i + 1] + h11 * h[i] * m[i + 1]
 
 
-def resample_at(local_rot, root_pos, contacts, frames):
-    """The motion at fractional frame positions (n,): slerp per joint, lerp of the root, contacts of
-    the nearest frame."""
-    T = local_rot.shape[0]
-    f = np.clip(np.asarray(frames, np.float64), 0.0, T - 1.0)
-    i0 = np.minimum(np.floor(f).astype(np.int64), T - 1)
-    i1 = np.minimum(i0 + 1, T - 1)
-    a = (f - i0)
-    rot = quat.slerp(local_rot[i0], local_rot[i1], a[:, None])
-    root = root_pos[i0] * (1 - a)[:, None] + root_pos[i1] * a[:, None]
-    c = contacts[np.clip(np.round(f).astype(np.int64), 0, T - 1)]
-    return quat.normalize(rot), root, c
-
-
 def sync(local_rot, root_pos, contacts, pos, fps, music_beats, strength=1.0, start_s=0.0):
     """A take (and its world positions, for its motion beats) re-timed onto music_beats (s, take
     time). strength 0..1 scales the warp (0: unchanged). -> (rot, root, contacts, info)."""
@@ -119,5 +105,5 @@ def sync(local_rot, root_pos, contacts, pos, fps, music_beats, strength=1.0, sta
     w = pchip(tau, src, out_t)
     w = np.where(out_t <= start_s, out_t, w)      # the seed frames keep their own time
     w = out_t + float(np.clip(strength, 0.0, 1.0)) * (w - out_t)
-    rot, root, c = resample_at(local_rot, root_pos, contacts, w * fps)
+    rot, root, c = retime.at_frames(local_rot, root_pos, w * fps, contacts)
     return rot, root, c, {"beat_ratio": ratio, "beat_anchors": int(len(tau) - 2)}

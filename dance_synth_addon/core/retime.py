@@ -14,10 +14,16 @@ def frame_times(n_frames, fps_in, fps_out):
 
 def resample(local_rot, root_pos, fps_in, fps_out, contacts=None):
     """local_rot (T, J, 4), root_pos (T, 3) at fps_in -> same at fps_out (and contacts (T2, C))."""
-    T = local_rot.shape[0]
     if abs(fps_in - fps_out) < 1e-9:
         return local_rot.copy(), root_pos.copy(), None if contacts is None else contacts.copy()
-    s = frame_times(T, fps_in, fps_out)
+    return at_frames(local_rot, root_pos, frame_times(local_rot.shape[0], fps_in, fps_out), contacts)
+
+
+def at_frames(local_rot, root_pos, frames, contacts=None):
+    """The motion at fractional source-frame positions (n,), clipped to the take: rotations by
+    slerp, the root linearly, contacts linearly and re-thresholded (None if not given)."""
+    T = local_rot.shape[0]
+    s = np.clip(np.asarray(frames, np.float64), 0.0, T - 1.0)
     i0 = np.minimum(np.floor(s).astype(np.int64), T - 1)
     i1 = np.minimum(i0 + 1, T - 1)
     a = s - i0
