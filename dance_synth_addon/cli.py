@@ -11,9 +11,9 @@ import sys
 
 import bpy
 
-from .core import bvh, outputs, synth
-from .core.cli import (add_generate_args, beat_sync_of_args, input_paths, melody_from_args, melody_source_of_args,
-                       out_paths)
+from .core import bvh, synth
+from .core.cli import (add_generate_args, beat_sync_of_args, check_outputs, melody_from_args, melody_source_of_args,
+                       needed_seconds, out_paths)
 from .core.errors import DanceSynthError
 
 ENGINES = {"workbench": "BLENDER_WORKBENCH", "eevee": "BLENDER_EEVEE", "cycles": "CYCLES"}
@@ -63,13 +63,12 @@ def run(argv, log=print):
         video = bool(args.render) and args.render.lower().endswith((".mp4", ".mkv", ".mov"))
         bvh_paths = out_paths(args.out, args.takes, args.take)
         outs = [("--out", q) for q in bvh_paths] + [("--save", args.save)] + ([("--render", args.render)] if video else [])
-        outputs.check(outs, input_paths(args) + [p for p in (args.blend, bpy.data.filepath) if p])
+        check_outputs(args, outs, (args.blend, bpy.data.filepath))
         if args.weights:
             synth.load_model(args.weights)
         use_melody = True
         if args.audio:
-            dance_scene.load_audio(context, os.path.abspath(args.audio),
-                                   max_seconds=None if args.seconds is None else args.seconds + 1.0)
+            dance_scene.load_audio(context, os.path.abspath(args.audio), max_seconds=needed_seconds(args))
         elif args.midi:
             dance_scene.load_midi(context, os.path.abspath(args.midi))
         elif args.melody:  # the same CSV reading as the core command line

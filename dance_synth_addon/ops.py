@@ -288,9 +288,7 @@ class DANCE_SYNTH_OT_bone_map_detect(bpy.types.Operator):
         names = [b.name for b in s.target_rig.data.bones]
         name, mapping = bonemap.detect(names)
         retarget.fill_settings(s, mapping, name)
-        lines = bonemap.report(name, mapping, names)
-        retarget.set_report(s, lines)
-        warn = [m for lv, m in lines if lv == "WARNING"]
+        warn = retarget.set_report(s, bonemap.report(name, mapping, names))
         self.report({"WARNING"} if warn else {"INFO"}, f"Bone map: {name}" + (f"; {'; '.join(warn)}" if warn else ""))
         return {"FINISHED"}
 
@@ -338,8 +336,7 @@ class DANCE_SYNTH_OT_retarget(Guarded, bpy.types.Operator):
         lines = []
         act = retarget.retarget(context, s.armature, s.target_rig, retarget.mapping_from_settings(s, s.target_rig),
                                 s.root_motion, s.foot_cleanup, report=lines)
-        retarget.set_report(s, lines)
-        warn = [m for lv, m in lines if lv == "WARNING"]
+        warn = retarget.set_report(s, lines)
         if warn:
             self.report({"WARNING"}, "; ".join(warn))
         return f"Retargeted onto {s.target_rig.name}: {act.name}"

@@ -88,8 +88,10 @@ def rt_joint_names():
 
 
 def set_report(s, lines):
-    """Keep [(level, message)] for the panel to show (warnings in the panel, not only the status bar)."""
+    """Keep [(level, message)] for the panel to show (warnings in the panel, not only the status bar);
+    returns the warnings' messages, for the operator's own report."""
     s.retarget_report = json.dumps(lines)
+    return [m for lv, m in lines if lv == "WARNING"]
 
 
 def _euler_keys(quats, mode):

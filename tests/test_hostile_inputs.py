@@ -320,14 +320,7 @@ def test_flac_decodes_from_the_core_command_line_with_the_bpy_wheel(tmp_path):
 
 def test_fuzz_bone_maps(tmp_path):
     """1,000 mutated bone-map files: InputError or a valid map, nothing else."""
-    from test_readers import N_FUZZ, mutate
+    from test_readers import fuzz_file
     raw = json.dumps({"name": "m", "map": {"Hips": "hips", "Spine": "spine", "LeftFoot": "foot.L"},
                       "properties": {"thigh.L": {"ik_fk": 1.0}}, "parents": {"a": "b"}}).encode()
-    rng = np.random.default_rng(9)
-    p = tmp_path / "m.json"
-    for _ in range(N_FUZZ):
-        p.write_bytes(mutate(raw, rng))
-        try:
-            bonemap.load_map_file(str(p))
-        except InputError:
-            pass
+    fuzz_file(raw, bonemap.load_map_file, InputError, 9, tmp_path / "m.json")

@@ -131,14 +131,15 @@ def test_midi_errors(tmp_path):
         midi.read_notes(str(tmp_path / "none.mid"))
 
 
+def fuzz_file(raw, read, allowed, seed, path):
+    """fuzz() for readers that take a path: each mutated input is written to `path` first."""
+    def parse(data):
+        path.write_bytes(data)
+        return read(str(path))
+    return fuzz(raw, parse, allowed, seed)
+
+
 def test_fuzz_melody_csv(tmp_path):
     from dance_synth_addon.core import melody
     raw = b"time_seconds,value\n" + b"".join(b"%d,%.3f\n" % (i, np.sin(i)) for i in range(30))
-    p = tmp_path / "f.csv"
-    rng = np.random.default_rng(4)
-    for _ in range(N_FUZZ):
-        p.write_bytes(mutate(raw, rng))
-        try:
-            melody.read_melody_csv(str(p))
-        except DanceSynthError:
-            pass
+    fuzz_file(raw, melody.read_melody_csv, DanceSynthError, 4, tmp_path / "f.csv")

@@ -37,10 +37,15 @@ def add_generate_args(p):
     p.add_argument("--weights", help="a weights file (default: the bundled one)")
 
 
+def needed_seconds(args):
+    """How much of a song the command reads: --seconds and one more, or None (all of it)."""
+    return None if args.seconds is None else max(0.0, float(args.seconds)) + 1.0
+
+
 def melody_from_args(args, fps):
     """-> (relative melody line at fps or None, source length in seconds or None). With --seconds,
     only that much of the song is decoded."""
-    need = None if args.seconds is None else max(0.0, float(args.seconds)) + 1.0
+    need = needed_seconds(args)
     if args.audio:
         y, sr = _samples(args)
         return melody.music_melody_line(y, sr, fps), len(y) / sr
@@ -50,18 +55,16 @@ def melody_from_args(args, fps):
         return line, len(line) / fps
     if args.melody:
         t, v = melody.read_melody_csv(args.melody)
-        n = max(2, int(np.ceil(t.max() * fps)) + 1)
-        if need is not None:
-            n = min(n, max(2, int(np.ceil(need * fps))))
-        return melody.resample_curve(t, v, fps, n), max(2, int(np.ceil(t.max() * fps)) + 1) / fps
+        n_all = max(2, int(np.ceil(t.max() * fps)) + 1)
+        n = n_all if need is None else min(n_all, max(2, int(np.ceil(need * fps))))
+        return melody.resample_curve(t, v, fps, n), n_all / fps
     return None, None
 
 
 def _samples(args):
     """The --audio song decoded once per command (the melody line and the beats both read it)."""
     if getattr(args, "_samples", None) is None:
-        need = None if args.seconds is None else max(0.0, float(args.seconds)) + 1.0
-        args._samples = audio.load(args.audio, max_seconds=need)
+        args._samples = audio.load(args.audio, max_seconds=needed_seconds(args))
     return args._samples
 
 
@@ -138,9 +141,10 @@ def out_paths(out, n, take=None):
     return [f"{root}_{k}{ext or '.bvh'}" for k in numbers]
 
 
-def check_outputs(args, outputs):
-    """Before any work: outputs [(what, path)] must not be inputs, clash, or be unwritable."""
-    outs.check(outputs, input_paths(args))
+def check_outputs(args, outputs, more_inputs=()):
+    """Before any work: outputs [(what, path)] must not be inputs (the command's, and more_inputs),
+    clash, or be unwritable."""
+    outs.check(outputs, input_paths(args) + [p for p in more_inputs if p])
 
 
 def summary(takes):
