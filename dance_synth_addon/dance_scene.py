@@ -37,7 +37,8 @@ def load_audio(context, path, add_strip=True, max_seconds=None):
     path = bpy.path.abspath(path)
     model = synth.load_model()
     y, sr = audio.load(path, max_seconds=max_seconds)            # raises AudioError
-    line = melody.rank_curve(melody.music_melody_line(y, sr, model.fps))   # as synthesis reads music
+    for_line, for_beats = beats.song_onsets(y, sr)                # one spectrogram for both
+    line = melody.rank_curve(melody.music_melody_line(y, sr, model.fps, onset=for_line))   # as synthesis reads music
     seconds = len(y) / sr
     if add_strip:
         se = scene.sequence_editor or scene.sequence_editor_create()
@@ -46,7 +47,7 @@ def load_audio(context, path, add_strip=True, max_seconds=None):
         name = os.path.basename(path)
         strip = se.strips.new_sound(name, path, channel=1, frame_start=scene.frame_start)
         strip[SONG_KEY] = True
-    b = beats.beat_track(y, sr)
+    b = beats.beat_track(y, sr, onset=for_beats)
     _set_range(scene, seconds)
     melody_curve.write_line(scene, line, line_fps=model.fps)
     set_beats(scene, b)

@@ -13,7 +13,7 @@ import numpy as np
 from . import melody
 from .errors import MelodyError
 
-HOP = 512
+HOP = 512                      # melody.onset_strength's default hop, as librosa's
 TEMPO_RANGE = (40.0, 240.0)    # a tempo outside is folded by octaves into it
 START_BPM = 120.0
 TIGHTNESS = 100.0
@@ -30,6 +30,12 @@ class Beats:
     steady: bool = True                # False: no steady beat was found (speech, rubato, silence)
     downbeats: np.ndarray = field(default_factory=lambda: np.zeros(0))   # (m,) bar starts, s
     note: str = ""                     # what the animator should know (folded tempo, no steady beat)
+
+
+def song_onsets(y, sr):
+    """(melody line's onset envelope, beat tracker's), both as (envelope, rate), from one spectrogram."""
+    (mean, median), rate = melody.onset_strength(y, sr, hop_length=HOP, aggregate=("mean", "median"))
+    return (mean, rate), (median, rate)
 
 
 def fold_tempo(bpm, lo=TEMPO_RANGE[0], hi=TEMPO_RANGE[1]):
@@ -144,13 +150,14 @@ def _track(env, bpm, rate, tightness=TIGHTNESS, trim=True):
     return beats
 
 
-def beat_track(y, sr, bar=4):
+def beat_track(y, sr, bar=4, onset=None):
     """Audio samples -> Beats. A song with no steady beat (speech, silence, rubato) still gets a
-    grid at the estimated tempo, with steady=False and a note saying so."""
+    grid at the estimated tempo, with steady=False and a note saying so. onset: (envelope, rate) of
+    melody.onset_strength(y, sr, aggregate="median") when the caller has it already."""
     y = np.asarray(y, np.float32).ravel()
     if y.size == 0:
         raise MelodyError("audio has no samples")
-    env, rate = melody.onset_strength(y, sr, hop_length=HOP, aggregate="median")
+    env, rate = onset if onset is not None else melody.onset_strength(y, sr, hop_length=HOP, aggregate="median")
     duration = len(y) / float(sr)
     if env.max() <= 0 or len(env) < int(2 * rate):
         bpm = START_BPM

@@ -48,7 +48,7 @@ def melody_from_args(args, fps):
     need = needed_seconds(args)
     if args.audio:
         y, sr = _samples(args)
-        return melody.music_melody_line(y, sr, fps), len(y) / sr
+        return melody.music_melody_line(y, sr, fps, onset=_onsets(args)[0]), len(y) / sr
     if args.midi:
         times, vel = midi.read_notes(args.midi)
         line = melody.notes_melody_line(times, vel, fps)
@@ -68,6 +68,14 @@ def _samples(args):
     return args._samples
 
 
+def _onsets(args):
+    """The --audio song's two onset envelopes (melody line, beats), from one spectrogram per command."""
+    if getattr(args, "_onsets", None) is None:
+        from . import beats
+        args._onsets = beats.song_onsets(*_samples(args))
+    return args._onsets
+
+
 def input_paths(args):
     """Every file the command reads: no output may be one of them."""
     return [p for p in (args.audio, args.midi, args.melody, getattr(args, "weights", None)) if p] + \
@@ -79,7 +87,7 @@ def beats_from_args(args, length):
     MIDI: its tempo map), or a --tempo grid."""
     from . import beats as beats_mod
     if args.audio:
-        b = beats_mod.beat_track(*_samples(args))
+        b = beats_mod.beat_track(*_samples(args), onset=_onsets(args)[1])
     elif args.midi:
         b = midi.read_beats(args.midi)
     elif args.tempo:

@@ -168,8 +168,11 @@ def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2
     centred STFT with zero padding, Hann window, power mel spectrogram, dB with top_db=80, lag 1,
     mean over bands; aggregate="median" as librosa.beat.beat_track asks for). Works in chunks so a
     20-minute song stays in bounded memory.
-    Returns (envelope (n_frames,), frame rate in Hz).
+    Returns (envelope (n_frames,), frame rate in Hz); with aggregate a tuple of those names, a tuple
+    of envelopes from the one spectrogram (the melody line and the beat tracker read one each).
     """
+    many = isinstance(aggregate, tuple)
+    names = aggregate if many else (aggregate,)
     y = np.asarray(y, dtype=np.float32).ravel()
     if y.size == 0:
         raise MelodyError("audio has no samples")
@@ -177,7 +180,8 @@ def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2
     n_padded = y.size + 2 * pad          # the centred signal, zero-padded per chunk (no padded copy of y)
     n_frames = 1 + (n_padded - n_fft) // hop_length if n_padded >= n_fft else 0
     if n_frames < 2:
-        return np.zeros(max(n_frames, 1)), sr / hop_length
+        zeros = tuple(np.zeros(max(n_frames, 1)) for _ in names)
+        return (zeros if many else zeros[0]), sr / hop_length
     n = np.arange(n_fft)
     window = (0.5 - 0.5 * np.cos(2.0 * np.pi * n / n_fft)).astype(np.float32)  # periodic Hann
     mel = mel_filterbank(sr, n_fft, n_mels).astype(np.float32)
@@ -195,18 +199,19 @@ def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2
         S_db[:, a:b] = 10.0 * np.log10(np.maximum(1e-10, mel @ power.T))
     S_db = np.maximum(S_db, S_db.max() - 80.0)
     flux = np.maximum(0.0, S_db[:, 1:] - S_db[:, :-1])
-    env = np.median(flux, axis=0) if aggregate == "median" else flux.mean(axis=0)
     lead = 1 + n_fft // (2 * hop_length)
-    env = np.concatenate([np.zeros(lead), env])[:n_frames]
-    return env.astype(np.float64), sr / hop_length
+    envs = tuple(np.concatenate([np.zeros(lead), np.median(flux, axis=0) if name == "median" else flux.mean(axis=0)])
+                 [:n_frames].astype(np.float64) for name in names)
+    return (envs if many else envs[0]), sr / hop_length
 
 
-def music_melody_line(y, sr, fps, n_frames=None):
+def music_melody_line(y, sr, fps, n_frames=None, onset=None):
     """Audio samples -> music melody line at the model rate (onset strength, Gaussian-smoothed).
+    onset: (envelope, rate) of onset_strength(y, sr) when the caller has it already.
 
     Units are the onset envelope's; fit_to_style maps it onto a style's dance melody range.
     """
-    env, rate = onset_strength(y, sr)
+    env, rate = onset if onset is not None else onset_strength(y, sr)
     env = gaussian_smooth(env, MUSIC_SIGMA_S * rate)
     duration = len(y) / float(sr)
     if n_frames is None:
