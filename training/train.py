@@ -8,6 +8,7 @@ Writes <run>/last.pt (config, model, optimizer, normalisation, history), <run>/l
 """
 import argparse
 import csv
+import gc
 import json
 import math
 import os
@@ -291,6 +292,11 @@ def main(argv=None, extra_loss=None):
             stopped_early = True
             break
     if ddp:
+        # the DDP reducer holds the process group: let go of it on every rank at the same point,
+        # or a rank exiting while gloo threads still run aborts ("terminate called ...")
+        dist.barrier()
+        del net
+        gc.collect()
         dist.destroy_process_group()
     if rank == 0:
         log(json.dumps({"done": not stopped_early, "epochs": len(history)}))
