@@ -169,14 +169,14 @@ def _motion(model, style, seed, k, X, target, st, beats=None):
         raise WeightsError(f"{model.path}: the decoded take {k + 1} is not finite; these weights are not usable")
     contacts = (contacts > 0.5).astype(np.float64)
     rot, root = seam.inertialize(rot, root, model.seed_frames, model.fps)     # no pop at the seed's end
-    if st.foot_lock:
-        rot = footlock.lock_feet(model.skel, rot, root, contacts)
     info = {}
     if beats is not None and st.beat_sync > 0 and len(beats) >= 2:
         pos = skeleton.fk(model.skel, rot, root)[0]
         rot, root, contacts, sync_info = beatsync.sync(rot, root, contacts, pos, model.fps, beats, st.beat_sync,
                                                        start_s=model.seed_frames / model.fps)
         info.update(sync_info)
+    if st.foot_lock:        # after the re-timing: the feet are pinned in the frames that are kept
+        rot = footlock.lock_feet(model.skel, rot, root, contacts)
     line = melody_mod.motion_melody_line(model.skel, rot, root, model.fps)
     S = model.seed_frames
     if target is not None and np.std(target[S:]) > 1e-9 and np.std(line[S:]) > 1e-9:
