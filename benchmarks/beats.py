@@ -78,9 +78,9 @@ def main():
                                               if d.get("song") in val_songs][:1]
         ref = unit = real_skate = None
         if val and train:
-            ref = np.array([k for d in train for k in Q.kinetic_windows(Q.decode(dskel, d["features"])[0], fps)])
+            ref = np.array([k for d in train for k in E.kinetic_windows(Q.decode(dskel, d["features"])[0], fps)])
             vp = [Q.decode(dskel, d["features"]) for d in val]
-            unit = E.frechet(np.array([k for p, _ in vp for k in Q.kinetic_windows(p, fps)]), ref)
+            unit = E.frechet(np.array([k for p, _ in vp for k in E.kinetic_windows(p, fps)]), ref)
             real_skate = np.mean([Q.skating(dskel, p, g, fps) for p, g in vp])
         for song, y, sr in cases:
             y = y[: int(40 * sr)]
@@ -96,7 +96,7 @@ def main():
                     mb = beatsync.motion_beats(pos, fps)
                     music = b.times[b.times > model.seed_frames / fps]
                     off = music + rng.uniform(0.25, 0.75) * 60.0 / b.tempo
-                    k = np.array(Q.kinetic_windows(pos[model.seed_frames:], fps))
+                    k = np.array(E.kinetic_windows(pos[model.seed_frames:], fps))
                     S = model.seed_frames
                     trend = np.corrcoef(melody.gaussian_smooth(m.requested[S:], fps), melody.gaussian_smooth(m.melody[S:], fps))[0, 1]
                     vals.append([bas(mb, music), bas(mb, off), E.rhythm_hit_rate(mb, music), m.info.get("melody_r", np.nan), trend,

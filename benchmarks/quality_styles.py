@@ -22,58 +22,15 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from dance_synth_addon.core import features, melody, skeleton, synth  # noqa: E402
 from training import data as data_mod, evaluate as E  # noqa: E402
+from training.evaluate import foot_points, lowest_foot, skating, travel  # noqa: E402,F401 - the per-style measures
 
-WINDOW_S, HOP_S = 5.0, 1.0
 SEAM_S = 1.5
 BELOW_M = 0.01
-TRAVEL_S = 30.0
-
-
-SKATE_H = 0.025             # foot skating counts a foot point lower than this (m) above the floor
 
 
 def decode(skel, feats):
     rot, root, _ = features.decode(skel, feats)
     return skeleton.fk(skel, rot, root)
-
-
-def foot_points(skel, pos, grot):
-    """(T, 2, 3, 3): per foot its ankle, toe and toe tip (the toe's end site, through its rotation)."""
-    from dance_synth_addon.core import quat
-    out = []
-    for toe, foot in (("LeftToe", "LeftFoot"), ("RightToe", "RightFoot")):
-        j, f = skel.index[toe], skel.index[foot]
-        tip = pos[:, j] + quat.rotate(grot[:, j], np.broadcast_to(skel.tips[toe], pos[:, j].shape))
-        out.append(np.stack([pos[:, f], pos[:, j], tip], axis=1))
-    return np.stack(out, axis=1)
-
-
-def skating(skel, pos, grot, fps):
-    """Foot skating (m/s), as in the motion-synthesis literature: the horizontal speed of each foot
-    point while it is within SKATE_H of the floor, weighted by 2 - 2^(h / SKATE_H), over all frames."""
-    p = foot_points(skel, pos, grot)
-    v = np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * fps
-    h = p[1:, ..., 1]
-    w = np.where(h < SKATE_H, 2.0 - np.power(2.0, np.clip(h, 0.0, None) / SKATE_H), 0.0)
-    return float((v * w).mean())
-
-
-def kinetic_windows(pos, fps):
-    W, H = int(WINDOW_S * fps), int(HOP_S * fps)
-    return [E.kinetic_features(pos[a:a + W], fps) for a in range(0, len(pos) - W + 1, H)]
-
-
-def lowest_foot(skel, pos, grot):
-    """(T,) the lowest of both feet's ankle, toe and toe tip per frame (floor at y = 0)."""
-    return foot_points(skel, pos, grot)[..., 1].min(axis=(1, 2))
-
-
-def travel(pos, fps):
-    """Farthest horizontal distance of the hips from where a 30 s stretch starts (max over stretches)."""
-    n = int(TRAVEL_S * fps)
-    xz = pos[:, 0, [0, 2]]
-    starts = range(0, max(1, len(xz) - n + 1), int(fps * 5))
-    return max(float(np.linalg.norm(xz[a:a + n] - xz[a], axis=-1).max()) for a in starts)
 
 
 def seam_ratio(pos, fps):
@@ -101,9 +58,9 @@ def main():
         if not val or not train:
             rows.append((style, None))
             continue
-        ref = np.array([k for d in train for k in kinetic_windows(decode(dskel, d["features"])[0], fps)])
+        ref = np.array([k for d in train for k in E.kinetic_windows(decode(dskel, d["features"])[0], fps)])
         val_pg = [decode(dskel, d["features"]) for d in val]
-        unit = E.frechet(np.array([k for p, _ in val_pg for k in kinetic_windows(p, fps)]), ref)
+        unit = E.frechet(np.array([k for p, _ in val_pg for k in E.kinetic_windows(p, fps)]), ref)
         real_skate = np.mean([skating(dskel, p, g, fps) for p, g in val_pg])
         real_travel = [travel(p, fps) for p, _ in val_pg]
         real_below = np.mean(np.concatenate([lowest_foot(dskel, p, g) < -BELOW_M for p, g in val_pg]))
@@ -123,7 +80,7 @@ def main():
                 m = synth.generate(style, args.seconds, seed=seed, model=model, melody=line,
                                    melody_source=src or "curve")[0]
                 pos, grot = skeleton.fk(skel, m.local_rot, m.root_pos)
-                k = np.array(kinetic_windows(pos[model.seed_frames:], fps))
+                k = np.array(E.kinetic_windows(pos[model.seed_frames:], fps))
                 per_seed.append({"fid_k": E.frechet(k, ref) / unit,
                                  "skate": skating(skel, pos, grot, fps) / real_skate,
                                  "seam": seam_ratio(pos, fps),

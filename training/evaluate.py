@@ -39,7 +39,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from training import data as data_mod  # noqa: E402
 from training.kinematics import FOOT_JOINTS  # noqa: E402
-from dance_synth_addon.core import features, melody, synth  # noqa: E402
+from dance_synth_addon.core import features, melody, quat, synth  # noqa: E402
 from dance_synth_addon.core.beatsync import motion_beats  # noqa: E402,F401 - Bailando's motion beats, one implementation
 from dance_synth_addon.core.skeleton import fk, FEET, MELODY_JOINTS  # noqa: E402
 
@@ -78,6 +78,15 @@ def kinetic_features(pos, fps):
     kv = 0.5 * (v[..., 1] ** 2).mean(0)
     ae = np.linalg.norm(a, axis=-1).mean(0)
     return np.concatenate([kh, kv, ae])
+
+
+KINETIC_WINDOW_S, KINETIC_HOP_S = 5.0, 1.0    # per-style FID_k: 5 s windows every 1 s
+
+
+def kinetic_windows(pos, fps, window_s=KINETIC_WINDOW_S, hop_s=KINETIC_HOP_S):
+    """(T, J, 3) -> [(3J,)]: kinetic_features of each window of window_s, every hop_s."""
+    W, H = int(window_s * fps), int(hop_s * fps)
+    return [kinetic_features(pos[a:a + W], fps) for a in range(0, len(pos) - W + 1, H)]
 
 
 def geometric_features(skel, pos):
@@ -157,6 +166,43 @@ def foot_skating(skel, pos, fps):
         if m.any():
             sp.append(v[m])
     return float(np.concatenate(sp).mean()) if sp else float("nan")
+
+
+SKATE_H = 0.025             # foot skating counts a foot point lower than this (m) above the floor
+TRAVEL_S = 30.0             # travel: the farthest from the start within this stretch
+
+
+def foot_points(skel, pos, grot):
+    """(T, 2, 3, 3): per foot its ankle, toe and toe tip (the toe's end site, through its rotation)."""
+    out = []
+    for toe, foot in (("LeftToe", "LeftFoot"), ("RightToe", "RightFoot")):
+        j, f = skel.index[toe], skel.index[foot]
+        tip = pos[:, j] + quat.rotate(grot[:, j], np.broadcast_to(skel.tips[toe], pos[:, j].shape))
+        out.append(np.stack([pos[:, f], pos[:, j], tip], axis=1))
+    return np.stack(out, axis=1)
+
+
+def skating(skel, pos, grot, fps):
+    """Foot skating (m/s), as in the motion-synthesis literature: the horizontal speed of each foot
+    point while it is within SKATE_H of the floor, weighted by 2 - 2^(h / SKATE_H), over all frames."""
+    p = foot_points(skel, pos, grot)
+    v = np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * fps
+    h = p[1:, ..., 1]
+    w = np.where(h < SKATE_H, 2.0 - np.power(2.0, np.clip(h, 0.0, None) / SKATE_H), 0.0)
+    return float((v * w).mean())
+
+
+def lowest_foot(skel, pos, grot):
+    """(T,) the lowest of both feet's ankle, toe and toe tip per frame (floor at y = 0)."""
+    return foot_points(skel, pos, grot)[..., 1].min(axis=(1, 2))
+
+
+def travel(pos, fps):
+    """Farthest horizontal distance of the hips from where a 30 s stretch starts (max over stretches)."""
+    n = int(TRAVEL_S * fps)
+    xz = pos[:, 0, [0, 2]]
+    starts = range(0, max(1, len(xz) - n + 1), int(fps * 5))
+    return max(float(np.linalg.norm(xz[a:a + n] - xz[a], axis=-1).max()) for a in starts)
 
 
 def frechet(a, b):
