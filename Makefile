@@ -52,12 +52,14 @@ addon: $(VENV)/.runtime
 
 # Rebuild the bundled weights from ../shared/data (about 100 minutes on 2 cores): train the base model
 # (training/config.py preset cpu), export it, fine-tune it for melody control (the shipped recipe is
-# finetune_control.py's defaults: 249 iterations, lr 3e-5, melody weight 1.0) and export that.
+# finetune_control.py's defaults: 249 iterations, lr 3e-5, melody weight 1.0), export that and
+# write each style's stage radius into it (training/calibrate.py, seconds).
 weights: $(VENV)/.train
 	$(PY) training/train.py --preset cpu --run-dir runs/base
 	$(PY) training/export.py runs/base/last.pt --out runs/base.npz
 	$(PY) training/finetune_control.py --weights runs/base.npz --run-dir runs/ft
 	$(PY) training/finetune_control.py --weights runs/base.npz --run-dir runs/ft --export dance_synth_addon/weights/tclstm.npz
+	$(PY) training/calibrate.py dance_synth_addon/weights/tclstm.npz
 
 benchmarks: $(VENV)/.train
 	$(PY) benchmarks/inference.py

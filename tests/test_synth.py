@@ -398,3 +398,18 @@ def test_splice_places_the_continuation_at_the_old_seed_frames():
     assert abs(quat.yaw(rot[15, 0]) - quat.yaw(old_rot[15, 0])) < 1e-9
     same = quat.mul(quat.inv(rot[:15]), old_rot[:15])
     assert np.allclose(np.abs(same[..., 0]), 1.0)
+
+
+def test_feet_are_locked_after_beat_sync(tiny_model):
+    """Beat Sync re-times the take, then the feet are pinned on the frames that are kept: the
+    synced, locked take is the synced take with lock_feet applied, and slides no more than it."""
+    from dance_synth_addon.core import beats
+    grid = beats.grid(110.0, 11.0).times
+    kw = dict(seed=3, model=tiny_model, beats=grid, beat_sync=1.0)
+    free = synth.generate("waltz", 10.0, foot_lock=False, **kw)[0]
+    locked = synth.generate("waltz", 10.0, foot_lock=True, **kw)[0]
+    assert free.info["beat_anchors"] > 0 and np.array_equal(free.contacts, locked.contacts)
+    expect = footlock.lock_feet(tiny_model.skel, free.local_rot, free.root_pos, free.contacts)
+    assert np.allclose(locked.local_rot, expect, atol=1e-9)
+    slide = lambda m: footlock.foot_skate(tiny_model.skel, m.local_rot, m.root_pos, m.contacts, m.fps)  # noqa: E731
+    assert slide(locked) <= slide(free) + 1e-9

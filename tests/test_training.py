@@ -336,3 +336,16 @@ def test_torch_foot_positions_and_pfc_match_numpy_decode_fk_and_evaluate():
         assert want > 0.1 and abs(float(got[b].detach()) - want) < 1e-4 * want
     got.sum().backward()
     assert torch.isfinite(xt.grad).all() and float(xt.grad[..., r0:r1].abs().sum()) > 0
+
+
+
+def test_calibrate_writes_stage_radii_the_runtime_reads(tmp_path, data_dir):
+    from conftest import tiny_weights
+    from training import calibrate
+    path = tiny_weights(str(tmp_path / "w.npz"))
+    radii = calibrate.main([path, "--data-dir", data_dir])
+    assert set(radii) == {"waltz", "salsa"}                       # the styles with training dances here
+    model = synth.Model(path)
+    assert model.stage_radius == radii and all(0.1 <= r <= 100 for r in radii.values())
+    m = synth.generate("salsa", 5.0, seed=1, model=model)[0]
+    assert np.isfinite(m.root_pos).all()

@@ -58,6 +58,7 @@ class Model:
         self.std = np.asarray(meta["norm_std"], np.float32)
         self.control_scale = float(meta["control_scale"])
         self.melody_stats = meta["melody_stats"]
+        self.stage_radius = dict(meta.get("sampling", {}).get("stage_radius", {}))
         self.seed_frames = int(self.cfg["seed_frames"])
         self.seeds = tensors.get("seeds")
         self.seed_styles = tensors.get("seed_styles")

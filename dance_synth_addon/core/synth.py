@@ -5,7 +5,7 @@ one model with the control switched on or off. Output: one Motion per take.
 """
 import numpy as np
 
-from . import beatsync, blas, features, footlock, melody as melody_mod, seam, skeleton
+from . import beatsync, blas, features, footlock, melody as melody_mod, seam, skeleton, stage
 from .control import CONTROL_GAIN
 from .errors import Cancelled, InputError, WeightsError
 from .model import Model, Motion, load_model, seed_from_motion
@@ -160,7 +160,8 @@ def _seeded_frames(model, style, T, seed_motion, rng):
 
 
 def _motion(model, style, seed, k, X, target, st, beats=None):
-    """Normalised frames (T, D) of take k -> Motion (decoded, feet locked, melody line measured).
+    """Normalised frames (T, D) of take k -> Motion (decoded, seam inertialized, beat-synced, kept on
+    its style's stage (core.stage), feet locked, melody line measured).
     Non-finite frames (weights that blow up) are an error, never a file full of nan."""
     check_finite(model, X, f"take {k + 1}")
     feats = X.astype(np.float64) * model.std + model.mean
@@ -175,7 +176,8 @@ def _motion(model, style, seed, k, X, target, st, beats=None):
         rot, root, contacts, sync_info = beatsync.sync(rot, root, contacts, pos, model.fps, beats, st.beat_sync,
                                                        start_s=model.seed_frames / model.fps)
         info.update(sync_info)
-    if st.foot_lock:        # after the re-timing: the feet are pinned in the frames that are kept
+    root = stage.keep_on_stage(root, model.fps, model.stage_radius.get(style))
+    if st.foot_lock:        # after the re-timing and the stage: the feet are pinned where they end up
         rot = footlock.lock_feet(model.skel, rot, root, contacts)
     line = melody_mod.motion_melody_line(model.skel, rot, root, model.fps)
     S = model.seed_frames

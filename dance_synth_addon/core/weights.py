@@ -12,6 +12,7 @@ import numpy as np
 from .errors import WeightsError
 from .features import layout
 from .melody import QUANTILE_LEVELS
+from .outputs import atomic_write
 
 FORMAT_VERSION = 1
 DEFAULT_PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "weights", "tclstm.npz")
@@ -48,6 +49,11 @@ def expected_shapes(cfg, D, n_styles):
     s["head.weight"] = (2 * (D - 2) + 2, H)
     s["head.bias"] = (2 * (D - 2) + 2,)
     return s
+
+
+# optional meta "sampling": {"stage_radius": {style: m}}, how far a take's slow wandering may go
+# (core/stage.py), from the style's training dances (training/calibrate.py); absent = no bound
+STAGE_RADIUS_RANGE = (0.1, 100.0)
 
 
 def _int_in(v, lo, hi):
@@ -94,6 +100,12 @@ def check_limits(meta, name="weights"):
         v = stats.get(st)
         if not isinstance(v, dict) or not _number_in(v.get("mean"), -1e6, 1e6) or not _number_in(v.get("std"), 0, 1e6):
             raise WeightsError(f"{name}: melody statistics of {st!r} need a finite mean and std")
+    sampling = meta.get("sampling", {})
+    radii = sampling.get("stage_radius", {}) if isinstance(sampling, dict) else None
+    if not isinstance(radii, dict) or not set(radii) <= set(styles) \
+            or not all(_number_in(v, *STAGE_RADIUS_RANGE) for v in radii.values()):
+        raise WeightsError(f"{name}: sampling stage_radius must map styles to metres from "
+                           f"{STAGE_RADIUS_RANGE[0]:g} to {STAGE_RADIUS_RANGE[1]:g}")
 
 
 def validate(tensors, meta, name="weights"):
@@ -210,4 +222,5 @@ def save(path, tensors, meta):
     validate(tensors, meta, path)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     arrays = {k: np.asarray(v) for k, v in tensors.items()}
-    np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
+    with atomic_write(path, "wb") as f:        # a rewrite in place (calibrate.py) never leaves half a file
+        np.savez_compressed(f, meta=np.array(json.dumps(meta, allow_nan=False)), **arrays)

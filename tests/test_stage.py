@@ -1,0 +1,66 @@
+"""core/stage.py: a take's slow wandering eased into its style's radius, its steps kept."""
+import json
+
+import numpy as np
+
+from dance_synth_addon.core import footlock, stage, synth, weights
+from dance_synth_addon.core.skeleton import fk
+
+FPS = 30.0
+
+
+def _drifting_root(seconds=60.0, drift=0.15, step=0.3):
+    """A root walking away at `drift` m/s with 1 Hz back-and-forth steps of `step` m on top."""
+    t = np.arange(int(seconds * FPS)) / FPS
+    root = np.zeros((len(t), 3))
+    root[:, 0] = drift * t + step * np.sin(2 * np.pi * t)
+    root[:, 1] = 0.9
+    root[:, 2] = 0.5 * drift * t
+    return root
+
+
+def test_slow_wandering_stays_in_the_radius_and_steps_are_kept():
+    root = _drifting_root()
+    assert stage.slow_travel(root[:, [0, 2]], FPS) > 4.0
+    out = stage.keep_on_stage(root, FPS, radius=1.5)
+    assert stage.slow_travel(out[:, [0, 2]], FPS) <= 1.5
+    assert np.array_equal(out[:, 1], root[:, 1])                        # height untouched
+    shift = out - root
+    # the correction is slow: no faster than the drift it removes, no 1 Hz step content
+    speed = np.linalg.norm(np.diff(shift[:, [0, 2]], axis=0), axis=-1) * FPS
+    assert speed.max() <= 0.15 * np.hypot(1, 0.5) * 1.05
+    accel = np.diff(shift[:, [0, 2]], 2, axis=0) * FPS ** 2           # the 1 Hz steps: 11.8 m/s^2
+    assert np.abs(accel).max() < 0.05
+
+
+def test_a_take_inside_half_the_radius_is_unchanged():
+    root = _drifting_root(seconds=10.0, drift=0.05)                    # slow path 0.56 m from the start
+    assert np.array_equal(stage.keep_on_stage(root, FPS, radius=2.0), root)
+    assert stage.keep_on_stage(root, FPS, radius=None) is root
+
+
+def test_ease_is_continuous_monotone_and_bounded():
+    r = np.linspace(0, 50, 5001)
+    e = stage.ease(r, 2.0)
+    assert np.all(np.diff(e) >= 0) and e.max() <= 2.0
+    assert np.allclose(e[r <= 1.0], r[r <= 1.0])
+    slope = np.diff(e) / np.diff(r)
+    assert np.abs(np.diff(slope)).max() < 1e-2                           # no kink at the knee
+
+
+def test_generated_take_keeps_its_stage_and_its_feet_locked(tiny_weights_path, tiny_model):
+    t, meta = weights.load(tiny_weights_path)
+    meta = json.loads(json.dumps(meta))
+    meta["sampling"] = {"stage_radius": {"salsa": 0.5}}
+    small = synth.Model(loaded=(t, meta))
+    free = synth.generate("salsa", 20.0, seed=2, model=tiny_model, foot_lock=False)[0]
+    kept = synth.generate("salsa", 20.0, seed=2, model=small, foot_lock=False)[0]
+    locked = synth.generate("salsa", 20.0, seed=2, model=small)[0]
+    before = stage.slow_travel(free.root_pos[:, [0, 2]], FPS)
+    assert before > 10.0                   # random tiny weights: a chaotic root, far wilder than a real take
+    slow = stage.slow_path(kept.root_pos[:, [0, 2]], FPS)
+    assert np.linalg.norm(slow - slow[0], axis=-1).max() <= 1.5 * 0.5   # within 1.5x the radius even so
+    assert np.array_equal(kept.local_rot, free.local_rot)              # only the root path moves
+    expect = footlock.lock_feet(small.skel, kept.local_rot, kept.root_pos, kept.contacts)
+    assert np.allclose(locked.local_rot, expect, atol=1e-9)            # the lock runs on the kept path
+    assert np.isfinite(fk(small.skel, locked.local_rot, locked.root_pos)[0]).all()
