@@ -123,6 +123,10 @@ def test_retarget_follows_the_dance(dance, kind):
     before_actions = set(bpy.data.actions)
     raw = retarget.retarget(bpy.context, arm, rig, mapping, clean_feet=False, action=take)
     m_raw = measure(arm, rig, raw)
+    import rig_checks
+    dirs = rig_checks.measure(bpy.context.scene, arm, rig, raw)
+    print(f"\n{kind}: limb directions off the dancer's by {dirs['limb_mean']:.2f} deg (worst segment "
+          f"{dirs['limb_worst_segment']:.2f}), stretch {dirs['stretch']:.4f}")
     clean = retarget.retarget(bpy.context, arm, rig, mapping, clean_feet=True, action=take)
     m_clean = measure(arm, rig, clean)
     print(f"\n{kind} ({preset}): trajectory error / leg length: feet {m_raw['feet']:.3f}, hands {m_raw['hands']:.3f}, "
@@ -139,6 +143,8 @@ def test_retarget_follows_the_dance(dance, kind):
         assert np.linalg.norm(d) > 0.05
         for ctl, deform in (("hand_fk.L", "DEF-hand.L"), ("foot_fk.R", "DEF-foot.R"), ("shin_fk.L", "DEF-shin.L")):
             assert np.linalg.norm(np.array(pb[ctl].head) - np.array(pb[deform].head)) < 1e-3, ctl
+    # the transfer itself: every limb segment points where the dancer's does (0.65-1.2 deg measured)
+    assert dirs["limb_worst_segment"] < 3.0 and dirs["stretch"] < 0.01
     assert m_raw["feet"] < 0.05
     # hands: the whole-path error scaled by leg length also counts the rig's proportions (the
     # metarig's arms are long for its legs: 6-12 % measured, depending on how much the arms move);
