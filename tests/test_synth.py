@@ -413,3 +413,25 @@ def test_feet_are_locked_after_beat_sync(tiny_model):
     assert np.allclose(locked.local_rot, expect, atol=1e-9)
     slide = lambda m: footlock.foot_skate(tiny_model.skel, m.local_rot, m.root_pos, m.contacts, m.fps)  # noqa: E731
     assert slide(locked) <= slide(free) + 1e-9
+
+
+def test_foot_lock_eases_between_two_pins_without_a_jump():
+    """Two contacts of one foot 6 frames apart, their pins 0.3 m apart: the foot travels between
+    them over the gap; no frame carries it much farther than its share (it jumped 0.4 of the
+    distance in one frame where one pin's ease-out met the next one's ease-in)."""
+    skel = Skeleton.default()
+    J = len(skel.names)
+    T = 50
+    rot = quat.identity((T, J))
+    root = np.zeros((T, 3))
+    root[:, 1] = 0.80
+    root[:, 2] = np.linspace(0, 0.5, T)                # the body walks on; the foot is planted twice
+    contacts = np.zeros((T, 2))
+    contacts[0:20, 0] = contacts[26:50, 0] = 1
+    locked = footlock.lock_feet(skel, rot, root, contacts)
+    ankle = fk(skel, locked, root)[0][:, skel.index["LeftFoot"]]
+    step = np.linalg.norm(np.diff(ankle, axis=0), axis=-1)
+    gap = np.linalg.norm(ankle[30] - ankle[10])
+    print(f"pins {gap:.3f} m apart; largest step {step.max():.3f} m")
+    assert gap > 0.25 and np.abs(ankle[2:18] - ankle[10]).max() < 1e-3   # pinned during the contact
+    assert step.max() < 0.3 * gap

@@ -68,6 +68,48 @@ def leg_chains(skel):
     return [tuple(skel.index[side + n] for n in ("UpLeg", "Leg", "Foot", "Toe")) for side in ("Left", "Right")]
 
 
+def _ramps(T, segments):
+    """Per contact segment its pin weight (T,): 1 in the contact, easing to 0 over BLEND_FRAMES
+    before and after it."""
+    out = []
+    for s, e in segments:
+        w = np.zeros(T)
+        w[s:e] = 1.0
+        for k in range(1, BLEND_FRAMES + 1):
+            v = 1.0 - k / (BLEND_FRAMES + 1)
+            for f in (s - k, e - 1 + k):
+                if 0 <= f < T:
+                    w[f] = max(w[f], v)
+        out.append(w)
+    return out
+
+
+def _pin_weight(T, segments):
+    """(T,) how pinned the foot is: the largest of the segments' weights."""
+    ramps = _ramps(T, segments)
+    return np.max(ramps, axis=0) if ramps else np.zeros(T)
+
+
+def _pinned_goal(ankle, segments):
+    """(T, 3) where the ankle should be: on its pin (the mean ankle position of the contact) during a
+    contact, and eased between its own path and the pins around it: where the ease-out of one
+    contact meets the ease-in of the next, both pull by their weights (normalised when they sum
+    over 1), so the goal never jumps from one pin to the other in a frame."""
+    T = len(ankle)
+    pull = np.zeros_like(ankle)
+    wsum = np.zeros(T)
+    inside = np.zeros(T, bool)
+    goal = ankle.copy()
+    for (s, e), w in zip(segments, _ramps(T, segments)):
+        p = ankle[s:e].mean(axis=0)
+        pull += w[:, None] * (p - ankle)
+        wsum += w
+        goal[s:e] = p
+        inside[s:e] = True
+    eased = ankle + pull / np.maximum(wsum, 1.0)[:, None]
+    return np.where(inside[:, None], goal, eased)
+
+
 def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=None, clearance=SWING_CLEARANCE):
     """Pin feet during contacts; returns a new local_rot (root path unchanged).
 
@@ -85,19 +127,8 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
     for ci, (hip, knee, ankle, toe) in enumerate(legs):
         low = rest[ankle, 1] if toe is None else min(rest[toe, 1], rest[ankle, 1])
         ankle_min = floor + (rest[ankle, 1] - low)  # ankle height when the foot is flat
-        target = pos[:, ankle].copy()
-        weight = np.zeros(T)
-        for s, e in contact_segments(contacts[:, ci]):
-            p = pos[s:e, ankle].mean(axis=0)
-            target[s:e] = p
-            weight[s:e] = 1.0
-            for k in range(1, BLEND_FRAMES + 1):  # ease the pin in before and out after the contact
-                w = 1.0 - k / (BLEND_FRAMES + 1)
-                for f in (s - k, e - 1 + k):
-                    if 0 <= f < T and w > weight[f]:
-                        weight[f] = w
-                        target[f] = p
-        goal = pos[:, ankle] * (1 - weight[:, None]) + target * weight[:, None]
+        goal = _pinned_goal(pos[:, ankle], contact_segments(contacts[:, ci]))
+        weight = _pin_weight(T, contact_segments(contacts[:, ci]))
         goal[:, 1] = np.maximum(goal[:, 1], ankle_min)
         need = np.linalg.norm(goal - pos[:, ankle], axis=-1) > 1e-5
         if not np.any(need):
