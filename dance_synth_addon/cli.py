@@ -86,7 +86,8 @@ def run(argv, log=print):
         p = dance_scene.GenerateParams(style=args.style, seed=args.seed, takes=args.takes, take=args.take,
                                        temperature=args.temperature, control_gain=args.melody_follow,
                                        seconds=args.seconds or 0.0,
-                                       foot_lock=not args.no_foot_lock, use_melody=use_melody,
+                                       foot_lock=not args.no_foot_lock, keep_on_stage=not args.free_travel,
+                                       use_melody=use_melody,
                                        melody_source=melody_source_of_args(args), beat_sync=beat_sync_of_args(args))
         if args.melody and args.tempo:
             from .core import beats as beats_mod

@@ -144,6 +144,7 @@ class GenerateParams:
     control_gain: float = None    # melody follow strength (core.control.ControlLoop); None = its CONTROL_GAIN
     seconds: float = 0.0          # 0: the scene's frame range
     foot_lock: bool = True
+    keep_on_stage: bool = True    # False: free travel (core.stage)
     use_melody: bool = True       # False: random dance
     beat_sync: float = 0.0        # 0..1: re-time onto the scene's beats (beats_for)
     melody_source: str = None     # "music" (audio/MIDI: mapped by rank), "curve" (drawn: linearly);
@@ -156,7 +157,7 @@ def settings_of(scene, p):
     """GenerateParams -> synth.Settings (how the takes are sampled)."""
     return synth.Settings.of(temperature=p.temperature, foot_lock=p.foot_lock, control_gain=p.control_gain,
                              melody_source=p.melody_source or melody_source_of(scene.dance_synth),
-                             beat_sync=p.beat_sync)
+                             beat_sync=p.beat_sync, keep_on_stage=p.keep_on_stage)
 
 
 def melody_source_of(settings):

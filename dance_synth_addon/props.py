@@ -71,6 +71,9 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
     seconds: FloatProperty(name="Length (s)", default=0.0, min=0.0, max=1800.0,
                            description="0: the song's length / the scene's frame range")
     foot_lock: BoolProperty(name="Foot lock", default=True, description="Pin feet while in contact")
+    keep_on_stage: BoolProperty(name="Keep on Stage", default=True,
+                                description="Keep the dancer within the floor area its style's dances use; "
+                                            "off: let it travel")
     beat_sync: FloatProperty(name="Beat Sync", default=1.0, min=0.0, max=1.0,
                              description="Re-time the dance so its steps land on the music's beats (0: off). "
                                          "Audio and MIDI use the song's beats; a drawn curve uses the song's beats "

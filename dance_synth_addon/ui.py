@@ -77,6 +77,7 @@ class DANCE_SYNTH_PT_dance(_DancePanel, bpy.types.Panel):
         col.prop(s, "melody_follow")
         col.prop(s, "seconds")
         col.prop(s, "foot_lock")
+        col.prop(s, "keep_on_stage")
         col.prop(s, "beat_sync")
         if s.beat_sync > 0 and s.source == "DRAWN" and not s.beats_json:
             col.prop(s, "preset_tempo", text="Tempo (BPM)")

@@ -64,3 +64,28 @@ def test_generated_take_keeps_its_stage_and_its_feet_locked(tiny_weights_path, t
     expect = footlock.lock_feet(small.skel, kept.local_rot, kept.root_pos, kept.contacts)
     assert np.allclose(locked.local_rot, expect, atol=1e-9)            # the lock runs on the kept path
     assert np.isfinite(fk(small.skel, locked.local_rot, locked.root_pos)[0]).all()
+
+
+def test_free_travel_is_the_take_without_a_stage(tiny_weights_path, tiny_model):
+    t, meta = weights.load(tiny_weights_path)
+    meta = json.loads(json.dumps(meta))
+    meta["sampling"] = {"stage_radius": {"salsa": 0.5}}
+    small = synth.Model(loaded=(t, meta))
+    free = synth.generate("salsa", 10.0, seed=2, model=small, keep_on_stage=False)[0]
+    unbounded = synth.generate("salsa", 10.0, seed=2, model=tiny_model)[0]
+    kept = synth.generate("salsa", 10.0, seed=2, model=small)[0]
+    assert np.array_equal(free.root_pos, unbounded.root_pos) and np.array_equal(free.local_rot, unbounded.local_rot)
+    assert not np.allclose(kept.root_pos, free.root_pos)
+
+
+def test_free_travel_flag_on_the_command_line(tmp_path, tiny_weights_path):
+    import os
+    import subprocess
+    import sys
+    from conftest import ROOT
+    out = tmp_path / "t.bvh"
+    r = subprocess.run([sys.executable, "-m", "dance_synth_addon.core", "generate", "--style", "salsa", "--seconds", "3",
+                        "--free-travel", "--out", str(out), "--weights", tiny_weights_path],
+                       env=dict(os.environ, PYTHONPATH=ROOT), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert out.exists()

@@ -30,6 +30,8 @@ def add_generate_args(p):
     p.add_argument("--melody-follow", type=float, default=None,
                    help=f"melody control feedback gain (default {synth.CONTROL_GAIN:g}; 0 = the paper's open-loop trend signal)")
     p.add_argument("--no-foot-lock", action="store_true")
+    p.add_argument("--free-travel", action="store_true",
+                   help="let the dance travel beyond the floor area its style's dances use (core/stage.py)")
     p.add_argument("--beat-sync", type=float, default=None,
                    help="0..1: re-time the dance so its steps land on the music's beats (default 1 with --audio or "
                         "--midi, else 0; with --melody it needs --tempo)")
@@ -133,6 +135,7 @@ def run_generate(args, log=print):
                            beats=beat_times, beat_sync=sync,
                            temperature=args.temperature,
                            control_gain=args.melody_follow, melody=line, foot_lock=not args.no_foot_lock, model=model,
+                           keep_on_stage=not args.free_travel,
                            melody_source=melody_source_of_args(args))
     return model, takes
 

@@ -26,6 +26,7 @@ class Settings:
     (0 = the temperature throughout). melody_source: "curve" (drawn: mapped linearly) or "music"
     (audio/MIDI: mapped by rank). beat_sync: 0..1, how far the take is re-timed onto the music's
     beats (core.beatsync; 0 = off; needs beats passed to generate).
+    keep_on_stage: ease the slow wandering into the style's floor area (core.stage; False: free).
     """
     temperature: float = 1.0
     foot_lock: bool = True
@@ -36,6 +37,7 @@ class Settings:
     noise_follow: float = NOISE_FOLLOW
     melody_source: str = "curve"
     beat_sync: float = 0.0
+    keep_on_stage: bool = True
 
     @classmethod
     def of(cls, settings=None, **overrides):

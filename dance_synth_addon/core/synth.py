@@ -176,7 +176,8 @@ def _motion(model, style, seed, k, X, target, st, beats=None):
         rot, root, contacts, sync_info = beatsync.sync(rot, root, contacts, pos, model.fps, beats, st.beat_sync,
                                                        start_s=model.seed_frames / model.fps)
         info.update(sync_info)
-    root = stage.keep_on_stage(root, model.fps, model.stage_radius.get(style))
+    if st.keep_on_stage:
+        root = stage.keep_on_stage(root, model.fps, model.stage_radius.get(style))
     if st.foot_lock:        # after the re-timing and the stage: the feet are pinned where they end up
         rot = footlock.lock_feet(model.skel, rot, root, contacts)
     line = melody_mod.motion_melody_line(model.skel, rot, root, model.fps)
