@@ -48,11 +48,16 @@ def test_ease_is_continuous_monotone_and_bounded():
     assert np.abs(np.diff(slope)).max() < 1e-2                           # no kink at the knee
 
 
-def test_generated_take_keeps_its_stage_and_its_feet_locked(tiny_weights_path, tiny_model):
-    t, meta = weights.load(tiny_weights_path)
+def _with_salsa_radius(weights_path, radius):
+    """The tiny model with a stage radius for salsa in its meta."""
+    t, meta = weights.load(weights_path)
     meta = json.loads(json.dumps(meta))
-    meta["sampling"] = {"stage_radius": {"salsa": 0.5}}
-    small = synth.Model(loaded=(t, meta))
+    meta["sampling"] = {"stage_radius": {"salsa": radius}}
+    return synth.Model(loaded=(t, meta))
+
+
+def test_generated_take_keeps_its_stage_and_its_feet_locked(tiny_weights_path, tiny_model):
+    small = _with_salsa_radius(tiny_weights_path, 0.5)
     free = synth.generate("salsa", 20.0, seed=2, model=tiny_model, foot_lock=False)[0]
     kept = synth.generate("salsa", 20.0, seed=2, model=small, foot_lock=False)[0]
     locked = synth.generate("salsa", 20.0, seed=2, model=small)[0]
@@ -67,10 +72,7 @@ def test_generated_take_keeps_its_stage_and_its_feet_locked(tiny_weights_path, t
 
 
 def test_free_travel_is_the_take_without_a_stage(tiny_weights_path, tiny_model):
-    t, meta = weights.load(tiny_weights_path)
-    meta = json.loads(json.dumps(meta))
-    meta["sampling"] = {"stage_radius": {"salsa": 0.5}}
-    small = synth.Model(loaded=(t, meta))
+    small = _with_salsa_radius(tiny_weights_path, 0.5)
     free = synth.generate("salsa", 10.0, seed=2, model=small, keep_on_stage=False)[0]
     unbounded = synth.generate("salsa", 10.0, seed=2, model=tiny_model)[0]
     kept = synth.generate("salsa", 10.0, seed=2, model=small)[0]
