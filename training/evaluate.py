@@ -39,7 +39,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from training import data as data_mod  # noqa: E402
 from training.kinematics import FOOT_JOINTS  # noqa: E402
-from dance_synth_addon.core import features, melody, quat, synth  # noqa: E402
+from dance_synth_addon.core import features, melody, quat, stage, synth  # noqa: E402
 from dance_synth_addon.core.beatsync import motion_beats  # noqa: E402,F401 - Bailando's motion beats, one implementation
 from dance_synth_addon.core.skeleton import fk, FEET, MELODY_JOINTS  # noqa: E402
 
@@ -199,10 +199,7 @@ def lowest_foot(skel, pos, grot):
 
 def travel(pos, fps):
     """Farthest horizontal distance of the hips from where a 30 s stretch starts (max over stretches)."""
-    n = int(TRAVEL_S * fps)
-    xz = pos[:, 0, [0, 2]]
-    starts = range(0, max(1, len(xz) - n + 1), int(fps * 5))
-    return max(float(np.linalg.norm(xz[a:a + n] - xz[a], axis=-1).max()) for a in starts)
+    return stage.farthest(pos[:, 0, [0, 2]], fps, TRAVEL_S)
 
 
 def frechet(a, b):

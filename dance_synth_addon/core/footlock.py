@@ -84,30 +84,27 @@ def _ramps(T, segments):
     return out
 
 
-def _pin_weight(T, segments):
-    """(T,) how pinned the foot is: the largest of the segments' weights."""
-    ramps = _ramps(T, segments)
-    return np.max(ramps, axis=0) if ramps else np.zeros(T)
-
-
 def _pinned_goal(ankle, segments):
-    """(T, 3) where the ankle should be: on its pin (the mean ankle position of the contact) during a
-    contact, and eased between its own path and the pins around it: where the ease-out of one
-    contact meets the ease-in of the next, both pull by their weights (normalised when they sum
-    over 1), so the goal never jumps from one pin to the other in a frame."""
+    """-> (goal (T, 3), weight (T,)): where the ankle should be, and how pinned it is (the largest
+    of the segments' ramps). On its pin (the mean ankle position of the contact) during a contact,
+    and eased between its own path and the pins around it: where the ease-out of one contact meets
+    the ease-in of the next, both pull by their weights (normalised when they sum over 1), so the
+    goal never jumps from one pin to the other in a frame."""
     T = len(ankle)
     pull = np.zeros_like(ankle)
     wsum = np.zeros(T)
+    weight = np.zeros(T)
     inside = np.zeros(T, bool)
     goal = ankle.copy()
     for (s, e), w in zip(segments, _ramps(T, segments)):
         p = ankle[s:e].mean(axis=0)
         pull += w[:, None] * (p - ankle)
         wsum += w
+        np.maximum(weight, w, out=weight)
         goal[s:e] = p
         inside[s:e] = True
     eased = ankle + pull / np.maximum(wsum, 1.0)[:, None]
-    return np.where(inside[:, None], goal, eased)
+    return np.where(inside[:, None], goal, eased), weight
 
 
 def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=None, clearance=SWING_CLEARANCE):
@@ -127,8 +124,7 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
     for ci, (hip, knee, ankle, toe) in enumerate(legs):
         low = rest[ankle, 1] if toe is None else min(rest[toe, 1], rest[ankle, 1])
         ankle_min = floor + (rest[ankle, 1] - low)  # ankle height when the foot is flat
-        goal = _pinned_goal(pos[:, ankle], contact_segments(contacts[:, ci]))
-        weight = _pin_weight(T, contact_segments(contacts[:, ci]))
+        goal, weight = _pinned_goal(pos[:, ankle], contact_segments(contacts[:, ci]))
         goal[:, 1] = np.maximum(goal[:, 1], ankle_min)
         need = np.linalg.norm(goal - pos[:, ankle], axis=-1) > 1e-5
         if not np.any(need):

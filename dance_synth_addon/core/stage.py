@@ -47,10 +47,15 @@ def keep_on_stage(root_pos, fps, radius):
     return out
 
 
-def slow_travel(root_xz, fps, window_s=30.0):
-    """The farthest the slow path gets from where a window_s stretch starts (max over stretches
-    every 5 s): what keep_on_stage bounds, measured on dances to set a style's radius."""
-    slow = slow_path(root_xz, fps)
+def farthest(xz, fps, window_s=30.0):
+    """The farthest a horizontal path (T, 2) gets from where a window_s stretch starts (max over
+    stretches every 5 s)."""
     n = int(window_s * fps)
-    starts = range(0, max(1, len(slow) - n + 1), int(5 * fps))
-    return max(float(np.linalg.norm(slow[a:a + n] - slow[a], axis=-1).max()) for a in starts)
+    starts = range(0, max(1, len(xz) - n + 1), int(5 * fps))
+    return max(float(np.linalg.norm(xz[a:a + n] - xz[a], axis=-1).max()) for a in starts)
+
+
+def slow_travel(root_xz, fps, window_s=30.0):
+    """farthest() of the slow path: what keep_on_stage bounds, measured on dances to set a style's
+    radius."""
+    return farthest(slow_path(root_xz, fps), fps, window_s)
