@@ -1,6 +1,7 @@
 """Beat sync: a generated take time-warped so that its motion beats (the local minima of its joint
 speed, as Bailando's beat-alignment score reads them) land on the music's beats, within a bounded
-local tempo change. Poses are only re-timed, never changed, so a planted foot stays planted.
+local tempo change. Poses are only re-timed (slerp between neighbouring frames), which lets a
+planted foot drift a little: synth locks the feet after the warp, not before it.
 
 The training dances are only weakly locked to their music's beats (DESIGN.md), so the model
 cannot learn it; the warp adds it after sampling. The take's own step rate picks the ratio to the
