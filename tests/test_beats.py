@@ -62,6 +62,71 @@ def test_beats_match_librosa(source):
     assert ours.steady and abs(ours.tempo - tempo) <= 0.02 * tempo and f >= 0.9
 
 
+def test_mel_spectrogram_db_matches_librosa():
+    y, sr = audio.load(EXAMPLE)
+    y = y[: int(10 * sr)]
+    ours = melody.mel_spectrogram_db(y, sr)
+    ref = librosa.power_to_db(librosa.feature.melspectrogram(y=y, sr=sr), top_db=80.0)
+    assert ours.shape == ref.shape and np.abs(ours - ref).max() < 0.05
+    assert np.allclose(melody.mel_centres_hz(sr), librosa.mel_frequencies(130, fmax=sr / 2)[1:-1])
+
+
+def oom_pah(bar, seconds=40.0, bpm=90.0, sr=22050, start_beat=1):
+    """A bass note and kick on each downbeat, a chord on the other beats (a waltz's oom-pah-pah when
+    bar=3); the song starts on beat `start_beat` of a bar, so the downbeat is not its first beat."""
+    rng = np.random.default_rng(1)
+    n = int(seconds * sr)
+    y = rng.normal(0, 0.003, n)
+    t = np.arange(int(0.3 * sr)) / sr
+    bass = np.sin(2 * np.pi * 55 * t) * np.exp(-t * 8) + np.sin(2 * np.pi * (45 + 80 * np.exp(-t * 30)) * t) * np.exp(-t * 12)
+    chord = sum(np.sin(2 * np.pi * f * t) for f in (330, 415, 494)) * np.exp(-t * 10) * 0.3
+    down = []
+    for k, b in enumerate(np.arange(0.4, seconds - 0.4, 60.0 / bpm)):
+        sig = bass if (k + start_beat) % bar == 0 else chord
+        i = int(b * sr)
+        m = min(n - i, len(sig))
+        y[i:i + m] += sig[:m]
+        if (k + start_beat) % bar == 0:
+            down.append(b)
+    return y.astype(np.float32), sr, np.array(down)
+
+
+@pytest.mark.parametrize("bar", [3, 4])
+def test_meter_and_downbeats_of_a_steady_song(bar):
+    y, sr, down = oom_pah(bar)
+    b = beats.beat_track(y, sr)
+    assert b.bar == bar
+    assert f_measure(down, b.downbeats) > 0.9
+
+
+@pytest.mark.parametrize("folder,bar", [("DANCE_W_20", 3), ("DANCE_W_29", 3), ("DANCE_R_2", 4), ("DANCE_C_4", 4)])
+def test_meter_of_real_songs(folder, bar):
+    """Tang's waltz songs are in 3/4, its rumba and cha-cha songs in 4/4 (their first 60 s here)."""
+    path = os.path.join(ROOT, "..", "shared", "data", "tang2018", folder, "audio.mp3")
+    if not os.path.exists(path):
+        pytest.skip("the training data (../shared/data) is not here")
+    y, sr = librosa.load(path, sr=22050, mono=True, duration=60.0)
+    assert beats.beat_track(y, sr).bar == bar
+
+
+def test_example_song_downbeats_on_its_bar_lines():
+    """examples/make_example_song.py writes 4/4 at 112 BPM from t = 0 with a quiet intro (the first
+    tracked beat is beat 9): the downbeats up to the break (bar 8) fall on beats 0 mod 4. After the
+    break the tracker, like librosa's, follows the louder off-beat hi-hat flux (half a beat late)."""
+    y, sr = audio.load(EXAMPLE)
+    b = beats.beat_track(y, sr)
+    pos = b.downbeats * 112.0 / 60.0
+    pos = pos[pos < 32]
+    assert b.bar == 4 and len(pos) >= 5
+    assert np.all(np.abs(pos - np.round(pos)) < 0.1) and np.all(np.round(pos) % 4 == 0)
+
+
+def test_meter_not_guessed_from_too_few_beats():
+    y, sr, _ = oom_pah(3, seconds=10.0)
+    b = beats.beat_track(y, sr)
+    assert b.bar == 4 and np.allclose(b.downbeats, b.times[::4])
+
+
 def test_tempo_outside_40_240_is_folded_and_said():
     y, sr = clicks(300.0, 20.0)
     b = beats.beat_track(y, sr)

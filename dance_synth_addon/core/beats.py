@@ -18,6 +18,9 @@ TEMPO_RANGE = (40.0, 240.0)    # a tempo outside is folded by octaves into it
 START_BPM = 120.0
 TIGHTNESS = 100.0
 AC_SIZE_S = 8.0                # autocorrelation window of the tempo estimate
+METERS = (3, 4)               # beats per bar the meter estimate chooses between
+METER_MIN_BARS = 8            # fewer bars of beats: the meter is not estimated (4/4 is said)
+BASS_HZ = 150.0               # mel bands below: the bass and kick that mark a downbeat
 STEADY_MIN = 1.3               # the tempo peak over its neighbourhood under which no steady beat is said to
 #                                exist (measured: example song 47, click tracks 1.6-1.7, white noise 1.16)
 
@@ -33,9 +36,11 @@ class Beats:
 
 
 def song_onsets(y, sr):
-    """(melody line's onset envelope, beat tracker's), both as (envelope, rate), from one spectrogram."""
-    (mean, median), rate = melody.onset_strength(y, sr, hop_length=HOP, aggregate=("mean", "median"))
-    return (mean, rate), (median, rate)
+    """From one spectrogram: the melody line's onset envelope as (envelope, rate), and the beat
+    tracker's input as (envelope, rate, mel spectrogram in dB) (the meter reads the spectrogram)."""
+    S_db = melody.mel_spectrogram_db(y, sr, hop_length=HOP)
+    (mean, median), rate = melody.onset_strength(y, sr, hop_length=HOP, aggregate=("mean", "median"), S_db=S_db)
+    return (mean, rate), (median, rate, S_db)
 
 
 def fold_tempo(bpm, lo=TEMPO_RANGE[0], hi=TEMPO_RANGE[1]):
@@ -150,14 +155,63 @@ def _track(env, bpm, rate, tightness=TIGHTNESS, trim=True):
     return beats
 
 
-def beat_track(y, sr, bar=4, onset=None):
+def _beat_means(x, frames):
+    """Per beat: the mean of x (bands, n) over the frames from that beat to the next -> (beats-1, bands)."""
+    c = np.concatenate([np.zeros((x.shape[0], 1)), np.cumsum(x, axis=1, dtype=np.float64)], axis=1)
+    a, b = frames[:-1], np.maximum(frames[1:], frames[:-1] + 1)
+    return ((c[:, b] - c[:, a]) / (b - a)).T
+
+
+def estimate_meter(times, env, rate, S_db, sr, meters=METERS):
+    """Beats per bar and which beat is the first downbeat, from three cues read at the beats: the
+    spectrum repeats with the bar (cosine similarity of beat-mean mel spectra at a lag of one and two
+    bars), so does the accent (autocorrelation of the onset strength at the beats), and the bass
+    (mel bands under BASS_HZ, the first 0.1 s of each beat) is strongest on the downbeat.
+    benchmarks/beats.py measures it on the Tang songs (waltz 3/4, the others 4/4).
+    -> (bar, phase (index of the first downbeat in times), margin (the winner's score over the
+    runner-up's)); (4, 0, 0.0) with fewer than METER_MIN_BARS bars of beats."""
+    fr = np.round(np.asarray(times) * rate).astype(np.int64)
+    fr = fr[(fr >= 0) & (fr < S_db.shape[1])]
+    if len(fr) < METER_MIN_BARS * max(meters) + 1:
+        return 4, 0, 0.0
+    F = _beat_means(S_db, fr)
+    F -= F.mean(0)
+    F /= np.linalg.norm(F, axis=1, keepdims=True) + 1e-9
+    acc = env[np.minimum(len(env) - 1, fr[:-1])]
+    acc = acc - acc.mean()
+    low = S_db[melody.mel_centres_hz(sr, S_db.shape[0]) < BASS_HZ].mean(0)
+    span = max(1, int(round(0.1 * rate)))
+    bass = np.array([low[f:f + span].max() for f in fr[:-1]])
+    bass = (bass - bass.mean()) / (bass.std() + 1e-9)
+
+    def spec(lag):
+        return float(np.mean(np.sum(F[lag:] * F[:-lag], 1)))
+
+    def accent(lag):
+        return float(np.mean(acc[lag:] * acc[:-lag]) / (acc.var() + 1e-12))
+
+    scores, phases = {}, {}
+    for L in meters:
+        on = [float(np.mean(bass[p::L])) for p in range(L)]
+        phases[L] = int(np.argmax(on))
+        scores[L] = (spec(L) + spec(2 * L)) / 2 + (accent(L) + accent(2 * L)) / 2 + max(on)
+    ranked = sorted(meters, key=lambda L: -scores[L])
+    return ranked[0], phases[ranked[0]], float(scores[ranked[0]] - scores[ranked[1]])
+
+
+def beat_track(y, sr, bar=None, onset=None):
     """Audio samples -> Beats. A song with no steady beat (speech, silence, rubato) still gets a
-    grid at the estimated tempo, with steady=False and a note saying so. onset: (envelope, rate) of
-    melody.onset_strength(y, sr, aggregate="median") when the caller has it already."""
+    grid at the estimated tempo, with steady=False and a note saying so. bar: beats per bar, or
+    None to estimate it and the downbeats (estimate_meter). onset: (envelope, rate, mel
+    spectrogram dB) from song_onsets when the caller has it already."""
     y = np.asarray(y, np.float32).ravel()
     if y.size == 0:
         raise MelodyError("audio has no samples")
-    env, rate = onset if onset is not None else melody.onset_strength(y, sr, hop_length=HOP, aggregate="median")
+    if onset is None:
+        onset = song_onsets(y, sr)[1]
+    env, rate, S_db = onset
+    given_bar = bar
+    bar = 4 if bar is None else int(bar)
     duration = len(y) / float(sr)
     if env.max() <= 0 or len(env) < int(2 * rate):
         bpm = START_BPM
@@ -175,7 +229,10 @@ def beat_track(y, sr, bar=4, onset=None):
         note = (note + "; " if note else "") + "no steady beat found; the beats are a guess"
         if len(times) < 4:
             times = np.arange(0.0, duration, 60.0 / bpm)
-    return Beats(times, bpm, bar, steady, times[::bar].copy(), note)
+    phase = 0
+    if given_bar is None and steady:
+        bar, phase, _ = estimate_meter(times, env, rate, S_db, sr)
+    return Beats(times, bpm, bar, steady, times[phase::bar].copy(), note)
 
 
 def grid(tempo_bpm, seconds, bar=4, offset_s=0.0):

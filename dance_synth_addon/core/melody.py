@@ -163,29 +163,22 @@ def mel_filterbank(sr, n_fft, n_mels=128, fmin=0.0, fmax=None):
     return w
 
 
-def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2048, aggregate="mean"):
-    """Onset strength envelope, equal to librosa.onset.onset_strength(y=y, sr=sr) (its defaults:
-    centred STFT with zero padding, Hann window, power mel spectrogram, dB with top_db=80, lag 1,
-    mean over bands; aggregate="median" as librosa.beat.beat_track asks for). Works in chunks so a
-    20-minute song stays in bounded memory.
-    Returns (envelope (n_frames,), frame rate in Hz); with aggregate a tuple of those names, a tuple
-    of envelopes from the one spectrogram (the melody line and the beat tracker read one each).
-    """
-    many = isinstance(aggregate, tuple)
-    names = aggregate if many else (aggregate,)
+def mel_spectrogram_db(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2048):
+    """Power mel spectrogram in dB, top_db=80 (librosa.power_to_db(melspectrogram(y=y, sr=sr)) with its
+    defaults: centred STFT with zero padding, periodic Hann window, Slaney mel filters), computed in
+    chunks so a 20-minute song needs no frame matrix of its own. -> (n_mels, n_frames) float32."""
     y = np.asarray(y, dtype=np.float32).ravel()
     if y.size == 0:
         raise MelodyError("audio has no samples")
     pad = n_fft // 2
     n_padded = y.size + 2 * pad          # the centred signal, zero-padded per chunk (no padded copy of y)
     n_frames = 1 + (n_padded - n_fft) // hop_length if n_padded >= n_fft else 0
+    S_db = np.zeros((n_mels, n_frames), dtype=np.float32)
     if n_frames < 2:
-        zeros = tuple(np.zeros(max(n_frames, 1)) for _ in names)
-        return (zeros if many else zeros[0]), sr / hop_length
+        return S_db
     n = np.arange(n_fft)
     window = (0.5 - 0.5 * np.cos(2.0 * np.pi * n / n_fft)).astype(np.float32)  # periodic Hann
     mel = mel_filterbank(sr, n_fft, n_mels).astype(np.float32)
-    S_db = np.empty((n_mels, n_frames), dtype=np.float32)
     for a in range(0, n_frames, chunk_frames):
         b = min(n_frames, a + chunk_frames)
         lo = a * hop_length - pad                     # the chunk's span in y's own indices
@@ -197,7 +190,31 @@ def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2
         spec = np.fft.rfft(frames, n=n_fft, axis=1)
         power = (spec.real ** 2 + spec.imag ** 2).astype(np.float32)
         S_db[:, a:b] = 10.0 * np.log10(np.maximum(1e-10, mel @ power.T))
-    S_db = np.maximum(S_db, S_db.max() - 80.0)
+    return np.maximum(S_db, S_db.max() - 80.0)
+
+
+def mel_centres_hz(sr, n_mels=128):
+    """Centre frequency (Hz) of each of mel_filterbank's bands."""
+    return _mel_to_hz(np.linspace(_hz_to_mel(0.0), _hz_to_mel(sr / 2.0), n_mels + 2))[1:-1]
+
+
+def onset_strength(y, sr, n_fft=2048, hop_length=512, n_mels=128, chunk_frames=2048, aggregate="mean",
+                   S_db=None):
+    """Onset strength envelope, equal to librosa.onset.onset_strength(y=y, sr=sr) (its defaults:
+    spectral flux of mel_spectrogram_db, lag 1, mean over bands; aggregate="median" as
+    librosa.beat.beat_track asks for).
+    Returns (envelope (n_frames,), frame rate in Hz); with aggregate a tuple of those names, a tuple
+    of envelopes from the one spectrogram (the melody line and the beat tracker read one each).
+    S_db: mel_spectrogram_db(y, sr, ...) when the caller has it already.
+    """
+    many = isinstance(aggregate, tuple)
+    names = aggregate if many else (aggregate,)
+    if S_db is None:
+        S_db = mel_spectrogram_db(y, sr, n_fft, hop_length, n_mels, chunk_frames)
+    n_frames = S_db.shape[1]
+    if n_frames < 2:
+        zeros = tuple(np.zeros(max(n_frames, 1)) for _ in names)
+        return (zeros if many else zeros[0]), sr / hop_length
     flux = np.maximum(0.0, S_db[:, 1:] - S_db[:, :-1])
     lead = 1 + n_fft // (2 * hop_length)
     envs = tuple(np.concatenate([np.zeros(lead), np.median(flux, axis=0) if name == "median" else flux.mean(axis=0)])
