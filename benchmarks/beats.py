@@ -2,10 +2,14 @@
 
 1. Tracker vs librosa.beat.beat_track: tempo, F-measure of the beats within 70 ms, seconds per
    song, on the example song, the validation songs that have audio, and a 4-minute song.
+   Meter (3/4 or 4/4, core.beats.estimate_meter) of every Tang song that has audio, whole songs
+   from where the dance starts: waltz songs are 3/4, the cha-cha, rumba and tango songs 4/4.
 2. Per style, music-driven takes (the example song; the style's validation songs where the data
    has them), Beat Sync 0 vs 1: Bailando's beat-alignment score against the song's beats minus the
    same score against beats shifted by a random 0.25-0.75 beat (the off-beat control), rhythm hit
-   rate (a motion beat within 100 ms of a music beat), melody r (the 0.15 s lines, and both lines
+   rate (a motion beat within 100 ms of a music beat), the count the warp chose (core.beatsync
+   STEP_PATTERNS) and its hit rate (a motion beat within 100 ms of a place in that count, against
+   the same count shifted like the control), melody r (the 0.15 s lines, and both lines
    smoothed over 1 s: the energy trend without the beat-scale pulses), foot skating and FID_k as ratios
    to the style's validation dances (benchmarks/quality_styles.py's measures).
 3. docs/beat_sync.png: one take's music beats, motion beats and foot contacts, off and on.
@@ -47,6 +51,23 @@ def tracker_rows(songs):
             "|---|---|---|---|---|---|---|---|---|"] + rows
 
 
+def meter_rows(seqs):
+    rows = []
+    songs = [(folder, y) for valid in (True, False) for _, folder, y in data_mod.tang_songs(seqs, valid=valid, sr=22050)]
+    right = 0
+    for folder, y in sorted(songs):
+        expect = 3 if "_W_" in folder else 4
+        onset = beats.song_onsets(y, 22050)[1]
+        b = beats.beat_track(y, 22050, onset=onset)
+        _, _, margin = beats.estimate_meter(b.times, *onset, 22050)
+        right += b.bar == expect
+        rows.append(f"| {folder} | {len(y) / 22050:.0f} s | {b.tempo:.1f} | {expect} | {b.bar} | {margin:.2f} | "
+                    f"{b.downbeats[0] if len(b.downbeats) else float('nan'):.2f} s |")
+    return ([f"{right} of {len(rows)} songs in their dance's meter; margin: the winner's score over the other meter's.", "",
+             "| song | length | BPM | meter of the dance | estimated | margin | first downbeat |",
+             "|---|---|---|---|---|---|---|"] + rows)
+
+
 def bas(motion_b, music_b):
     return E.beat_align_score(motion_b, music_b)
 
@@ -67,9 +88,11 @@ def main():
     four = np.tile(ex_y, int(np.ceil(240 * ex_sr / len(ex_y))))[:int(240 * ex_sr)]
     songs.append(("example song x6 (4 min)", four, ex_sr))
     lines = ["## Beat tracker vs librosa", ""] + tracker_rows(songs)
+    lines += ["", "## Meter of the Tang songs", ""] + meter_rows(seqs)
     rng = np.random.default_rng(0)
     out = ["| style | song | beat sync | BAS | off-beat control | BAS - control | hit rate | melody r | melody r, 1 s trend "
-           "| foot skating (x real) | FID_k (x real) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| count | count hit rate (control) | foot skating (x real) | FID_k (x real) |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     plot_case = None
     for style in model.styles:
         val = [d for d in seqs if d["style"] == style and d["valid"] and not d["mirrored"]]
@@ -88,18 +111,23 @@ def main():
             line = melody.music_melody_line(y, sr, fps)
             secs = len(line) / fps
             for sync in (0.0, 1.0):
-                vals = []
+                vals, names = [], []
                 for seed in range(args.seeds):
                     m = synth.generate(style, secs, seed=seed, model=model, melody=line, melody_source="music",
-                                       beats=b.times, beat_sync=sync)[0]
+                                       beats=b, beat_sync=sync)[0]
                     pos, grot = skeleton.fk(skel, m.local_rot, m.root_pos)
                     mb = beatsync.motion_beats(pos, fps)
                     music = b.times[b.times > model.seed_frames / fps]
-                    off = music + rng.uniform(0.25, 0.75) * 60.0 / b.tempo
+                    shift = rng.uniform(0.25, 0.75) * 60.0 / b.tempo
+                    off = music + shift
+                    count, count_name = beatsync.target_beats(b, mb, style)
+                    count = count[count > model.seed_frames / fps]
+                    names.append(m.info.get("beat_pattern", count_name))
                     k = np.array(E.kinetic_windows(pos[model.seed_frames:], fps))
                     S = model.seed_frames
                     trend = np.corrcoef(melody.gaussian_smooth(m.requested[S:], fps), melody.gaussian_smooth(m.melody[S:], fps))[0, 1]
                     vals.append([bas(mb, music), bas(mb, off), E.rhythm_hit_rate(mb, music), m.info.get("melody_r", np.nan), trend,
+                                 E.rhythm_hit_rate(mb, count), E.rhythm_hit_rate(mb, count + shift),
                                  Q.skating(skel, pos, grot, fps) / real_skate if real_skate else np.nan,
                                  E.frechet(k, ref) / unit if ref is not None else np.nan])
                     if plot_case is None and style == "waltz" and song == "example" and seed == 0:
@@ -110,7 +138,8 @@ def main():
                 mean = np.nanmean(v, axis=0)
                 out.append(f"| {style} | {song} | {'on' if sync else 'off'} | {mean[0]:.3f} | {mean[1]:.3f} | "
                            f"{mean[0] - mean[1]:+.3f} ± {np.std(v[:, 0] - v[:, 1]):.3f} | {mean[2]:.2f} | {mean[3]:.2f} | "
-                           f"{mean[4]:.2f} | {Q.f2(mean[5])} | {Q.f2(mean[6], 1)} |")
+                           f"{mean[4]:.2f} | {max(set(names), key=names.count)} | {mean[5]:.2f} ({mean[6]:.2f}) | "
+                           f"{Q.f2(mean[7])} | {Q.f2(mean[8], 1)} |")
         print(style, "done", flush=True)
     lines += ["", "## Dance on the beat, Beat Sync off vs on", "",
               f"Music-driven takes of the song's first 40 s, {args.seeds} seeds; mean (± std over seeds of BAS - control).",

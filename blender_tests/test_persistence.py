@@ -137,7 +137,7 @@ def test_generate_with_beat_sync_on_a_loaded_song(addon):
     s.style, s.seconds, s.beat_sync = "waltz", 8.0, 1.0
     assert bpy.ops.dance_synth.generate() == {"FINISHED"}
     info = json.loads(s.armature.animation_data.action["dance_synth"])
-    assert info.get("beat_anchors", 0) >= 2 and info.get("beat_ratio") in (0.5, 1.0, 2.0)
+    assert info.get("beat_anchors", 0) >= 2 and info.get("beat_pattern")
 
 
 def test_first_generate_after_install_makes_a_random_dance(addon):

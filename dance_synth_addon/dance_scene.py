@@ -95,13 +95,14 @@ def set_beats(scene, b):
         made.append([name, frame])
     s.beat_markers_json = json.dumps(made)
     s.beats_json = json.dumps({"times": [float(t) for t in b.times], "tempo": b.tempo, "bar": b.bar,
-                               "steady": bool(b.steady), "note": b.note})
+                               "downbeats": [float(t) for t in b.downbeats], "steady": bool(b.steady),
+                               "note": b.note})
     return b
 
 
 def beats_for(scene, start_frame):
-    """The beat times (s, from start_frame) generation should sync to, or None: the loaded song's
-    beats when steady, else (drawn curves with no song) a grid at the panel's tempo."""
+    """The core.beats.Beats (s, from start_frame) generation should sync to, or None: the loaded
+    song's beats when steady, else (drawn curves with no song) a grid at the panel's tempo."""
     s = scene.dance_synth
     fps = scene_fps(scene)
     offset = (start_frame - scene.frame_start) / fps
@@ -110,10 +111,16 @@ def beats_for(scene, start_frame):
     except ValueError:
         d = None
     if d and d.get("steady"):
-        t = np.asarray(d["times"], np.float64) - offset
-        return t[t >= 0]
+        try:
+            b = beats.Beats(np.asarray(d["times"], np.float64), float(d["tempo"]), int(d.get("bar", 4)), True,
+                            np.asarray(d.get("downbeats", []), np.float64))
+        except (KeyError, TypeError, ValueError):
+            return None
+        if not 1 <= b.bar <= 32:          # a scene file from elsewhere: no trust in its bar
+            b.bar, b.downbeats = 4, np.zeros(0)
+        return b.shifted(offset)
     if d is None and s.source == "DRAWN":
-        return beats.grid(s.preset_tempo, (scene.frame_end - start_frame + 1) / fps + 1.0).times
+        return beats.grid(s.preset_tempo, (scene.frame_end - start_frame + 1) / fps + 1.0)
     return None
 
 

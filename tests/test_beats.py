@@ -176,6 +176,29 @@ def test_warp_is_monotone_bounded_and_lands_beats():
     assert len(tau) - 2 >= 25                                   # most beats anchored
 
 
+def test_step_patterns_follow_the_count_in_the_songs_meter():
+    four = beats.grid(120.0, 12.0)                          # 0.5 s beats, downbeats at 0, 2, 4 .. s
+    steps = np.arange(0.0, 12.0, 0.45)                     # a take stepping about once a beat
+    t, name = beatsync.target_beats(four, steps, "chacha")
+    assert name == "cha-cha 2-3-4-and-1"
+    assert np.allclose(t[:6], [0.0, 0.5, 1.0, 1.5, 1.75, 2.0])      # 1 | 2 3 4 and | 1
+    t, name = beatsync.target_beats(four, steps, "rumba")
+    assert name.startswith("rumba") and not np.any(np.isclose(t[:, None], four.downbeats[None]).any(1))
+    t, _ = beatsync.target_beats(four, steps, "salsa")
+    assert not np.any(np.isclose(t[:, None], np.arange(1.5, 12, 2.0)[None]).any(1))   # no step on 4 and 8
+    three = beats.grid(120.0, 12.0, bar=3)
+    assert beatsync.target_beats(three, steps, "chacha")[1] == "every beat"      # not a cha-cha meter
+    t, name = beatsync.target_beats(three, np.arange(0.0, 12.0, 1.4), "waltz")
+    assert name == "one per bar" and np.allclose(t, three.downbeats)             # half time in 3/4: bar lines
+    assert beatsync.target_beats(four.times, steps, "chacha")[1] == "every beat"  # no downbeats known
+
+
+def test_beats_shifted_keep_the_bar():
+    b = beats.grid(120.0, 10.0, bar=3).shifted(0.75)
+    assert np.isclose(b.times[0], 0.25) and np.isclose(b.downbeats[0], 0.75)
+    assert list(b.bar_positions()[:4]) == [2, 0, 1, 2]
+
+
 def test_beat_synced_take_steps_on_the_beat(tiny_model):
     """On the tiny model: BAS against the grid rises over the off-beat control, and every pose of
     the synced take is one of the take's own poses re-timed (slerp of neighbouring frames)."""

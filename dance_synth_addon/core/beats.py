@@ -34,6 +34,28 @@ class Beats:
     downbeats: np.ndarray = field(default_factory=lambda: np.zeros(0))   # (m,) bar starts, s
     note: str = ""                     # what the animator should know (folded tempo, no steady beat)
 
+    def shifted(self, offset_s):
+        """The beats from offset_s on, on a clock that starts there (a take starting mid-song)."""
+        t, d = np.asarray(self.times, np.float64) - offset_s, np.asarray(self.downbeats, np.float64) - offset_s
+        return Beats(t[t >= 0], self.tempo, self.bar, self.steady, d[d >= 0], self.note)
+
+    def bar_positions(self):
+        """Each beat's place in its bar (0 = downbeat, .. bar-1), or None without downbeats."""
+        t = np.asarray(self.times, np.float64)
+        if len(self.downbeats) == 0 or len(t) == 0:
+            return None
+        i0 = int(np.argmin(np.abs(t - self.downbeats[0])))
+        return np.mod(np.arange(len(t)) - i0, self.bar)
+
+
+def as_beats(beats):
+    """Beats, or beat times alone (no bar known) -> Beats; None stays None."""
+    if beats is None or isinstance(beats, Beats):
+        return beats
+    t = np.asarray(beats, np.float64).ravel()
+    tempo = 60.0 / float(np.median(np.diff(t))) if len(t) > 1 else START_BPM
+    return Beats(t, tempo, 4, True, np.zeros(0))
+
 
 def song_onsets(y, sr):
     """From one spectrogram: the melody line's onset envelope as (envelope, rate), and the beat

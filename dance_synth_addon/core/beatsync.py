@@ -4,16 +4,25 @@ local tempo change. Poses are only re-timed (slerp between neighbouring frames),
 planted foot drift a little: synth locks the feet after the warp, not before it.
 
 The training dances are only weakly locked to their music's beats (DESIGN.md), so the model
-cannot learn it; the warp adds it after sampling. The take's own step rate picks the ratio to the
-music: a step on every beat, every other beat, or every half beat, whichever is nearest.
+cannot learn it; the warp adds it after sampling. Where the motion beats may land: the style's own
+count (STEP_PATTERNS) when the song is in the style's meter and its downbeats are known, else every
+beat; or every other beat (from the downbeat), one per bar in 3/4, or every half beat, whichever
+is nearest the take's own step rate.
 """
 import numpy as np
 
 from . import melody, retime
+from .beats import as_beats
 
 MAX_STRETCH = 1.25        # local tempo change at most 25 % faster or slower
 BEAT_SMOOTH_S = 5.0 / 60.0   # Bailando smooths the joint speed with sigma = 5 frames at 60 fps
-RATIOS = (0.5, 1.0, 2.0)  # music beats per motion beat the warp may choose
+# style: (beats per bar, where in the bar a step lands (beats from the downbeat), the count's name)
+STEP_PATTERNS = {
+    "waltz": (3, (0, 1, 2), "waltz 1-2-3"),
+    "chacha": (4, (1, 2, 3, 3.5, 0), "cha-cha 2-3-4-and-1"),
+    "rumba": (4, (1, 2, 3), "rumba 2-3-4(-1)"),        # the step on 4 is held through 1
+    "salsa": (4, (0, 1, 2), "salsa 1-2-3, 5-6-7"),      # on 1: no step on 4 and 8
+}
 
 
 def motion_beats(pos, fps):
@@ -25,21 +34,44 @@ def motion_beats(pos, fps):
     return (k + 1) / fps
 
 
-def target_beats(music_beats, motion_b):
-    """The music beats the motion should step on: every beat, every other one, or the half beats
-    too, whichever rate is nearest the take's own step rate. -> (times, ratio)."""
-    mb = np.asarray(music_beats, np.float64)
+def _in_bar(beats, places):
+    """Times of the given places in each bar (beats from the downbeat; fractions between beats)."""
+    t, pos = np.asarray(beats.times, np.float64), beats.bar_positions()
+    out = []
+    for p in places:
+        whole, frac = int(np.floor(p)), p - np.floor(p)
+        i = np.where(pos == whole)[0]
+        i = i[i + (frac > 0) < len(t)]
+        out.append(t[i] + frac * (t[np.minimum(i + 1, len(t) - 1)] - t[i]))
+    return np.unique(np.concatenate(out)) if out else np.zeros(0)
+
+
+def target_beats(music_beats, motion_b, style=None):
+    """The music times the motion should step on, chosen by the take's own step rate (motion beats
+    per second) among: the style's count or every beat, every other beat or one per bar, every half
+    beat. music_beats: core.beats.Beats or beat times. -> (times, name)."""
+    b = as_beats(music_beats)
+    mb = np.asarray(b.times, np.float64)
     if len(mb) < 2 or len(motion_b) < 2:
-        return mb, 1.0
-    period = float(np.median(np.diff(mb)))
-    own = float(np.median(np.diff(motion_b)))
-    ratio = min(RATIOS, key=lambda r: abs(np.log(own / (period * r))))
-    if ratio == 2.0:
-        return mb[::2], ratio
-    if ratio == 0.5:
-        mids = (mb[:-1] + mb[1:]) / 2
-        return np.sort(np.concatenate([mb, mids])), ratio
-    return mb, ratio
+        return mb, "every beat"
+    known = b.bar_positions() is not None
+    pattern = STEP_PATTERNS.get(style)
+    if known and pattern is not None and pattern[0] == b.bar:
+        main = (_in_bar(b, pattern[1]), pattern[2])
+    else:
+        main = (mb, "every beat")
+    if known and b.bar == 3:
+        coarse = (_in_bar(b, (0,)), "one per bar")
+    elif known:
+        coarse = (_in_bar(b, (0, 2)), "every other beat")
+    else:
+        coarse = (mb[::2], "every other beat")
+    fine = (np.sort(np.concatenate([mb, (mb[:-1] + mb[1:]) / 2])), "half beats")
+    span = max(mb[-1] - mb[0], 1e-9)
+    own = 1.0 / float(np.median(np.diff(motion_b)))
+    best = min((c for c in (main, coarse, fine) if len(c[0]) >= 2),
+               key=lambda c: abs(np.log(own * span / len(c[0]))))
+    return best
 
 
 def warp_map(motion_b, music_b, duration, start=0.0, max_stretch=None):
@@ -94,17 +126,18 @@ def pchip(x, y, xq):
     return h00 * y[i] + h10 * h[i] * m[i] + h01 * y[i + 1] + h11 * h[i] * m[i + 1]
 
 
-def sync(local_rot, root_pos, contacts, pos, fps, music_beats, strength=1.0, start_s=0.0):
-    """A take (and its world positions, for its motion beats) re-timed onto music_beats (s, take
-    time). strength 0..1 scales the warp (0: unchanged). -> (rot, root, contacts, info)."""
+def sync(local_rot, root_pos, contacts, pos, fps, music_beats, strength=1.0, start_s=0.0, style=None):
+    """A take (and its world positions, for its motion beats) re-timed onto music_beats
+    (core.beats.Beats or beat times, s of take time) in the style's count (target_beats).
+    strength 0..1 scales the warp (0: unchanged). -> (rot, root, contacts, info)."""
     T = local_rot.shape[0]
     duration = (T - 1) / fps
     mo = motion_beats(pos, fps)
-    targets, ratio = target_beats(music_beats, mo)
+    targets, pattern = target_beats(music_beats, mo, style)
     tau, src = warp_map(mo, targets, duration, start=start_s)
     out_t = np.arange(T) / fps
     w = pchip(tau, src, out_t)
     w = np.where(out_t <= start_s, out_t, w)      # the seed frames keep their own time
     w = out_t + float(np.clip(strength, 0.0, 1.0)) * (w - out_t)
     rot, root, c = retime.at_frames(local_rot, root_pos, w * fps, contacts)
-    return rot, root, c, {"beat_ratio": ratio, "beat_anchors": int(len(tau) - 2)}
+    return rot, root, c, {"beat_pattern": pattern, "beat_anchors": int(len(tau) - 2)}

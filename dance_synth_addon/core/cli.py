@@ -122,17 +122,17 @@ def run_generate(args, log=print):
         n = int(round(seconds * model.fps))
         line = line[:n] if len(line) >= n else np.concatenate([line, np.full(n - len(line), line[-1])])
     sync = beat_sync_of_args(args)
-    beat_times = None
+    sync_beats = None
     if sync > 0:
         b, note = beats_from_args(args, length)
         if note:
             log(f"note: {note}")
         if b is not None and b.steady:
-            beat_times = b.times
+            sync_beats = b
         elif b is not None:
             log("note: no steady beat found; the dance is not re-timed to it")
     takes = synth.generate(args.style, seconds, seed=args.seed, takes=args.takes, take=args.take,
-                           beats=beat_times, beat_sync=sync,
+                           beats=sync_beats, beat_sync=sync,
                            temperature=args.temperature,
                            control_gain=args.melody_follow, melody=line, foot_lock=not args.no_foot_lock, model=model,
                            keep_on_stage=not args.free_travel,
@@ -161,7 +161,7 @@ def check_outputs(args, outputs, more_inputs=()):
 def summary(takes):
     return [{"name": m.name, "style": m.style, "seed": m.seed, "take": m.take + 1, "frames": m.frames,
              "fps": m.fps, "seconds": m.frames / m.fps, "melody_r": m.info.get("melody_r"),
-             "beat_ratio": m.info.get("beat_ratio"), "beat_anchors": m.info.get("beat_anchors"),
+             "beat_pattern": m.info.get("beat_pattern"), "beat_anchors": m.info.get("beat_anchors"),
              "contact_fraction": m.contacts.mean(axis=0).tolist(),
              "root_height_range": [float(m.root_pos[:, 1].min()), float(m.root_pos[:, 1].max())]}
             for m in takes]

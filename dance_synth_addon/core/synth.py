@@ -5,7 +5,7 @@ one model with the control switched on or off. Output: one Motion per take.
 """
 import numpy as np
 
-from . import beatsync, blas, features, footlock, melody as melody_mod, seam, skeleton, stage
+from . import beats as beats_mod, beatsync, blas, features, footlock, melody as melody_mod, seam, skeleton, stage
 from .control import CONTROL_GAIN
 from .errors import Cancelled, InputError, WeightsError
 from .model import Model, Motion, load_model, seed_from_motion
@@ -109,7 +109,8 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     (see requested_line).
     seed_motion: None (seed clips from the training data, chosen by `seed`) or (seed_frames, D)
     feature frames (see seed_from_motion).
-    beats: the music's beat times (s from the take's start; core.beats), for settings.beat_sync.
+    beats: the music's core.beats.Beats (or beat times alone), s from the take's start, for
+    settings.beat_sync; with the downbeats known the steps follow the style's count (core.beatsync).
     take: None for takes 1..`takes`, or one take number: that take alone, the same dance as in
     the batch. Each take has its own random stream (seed, take number) and runs alone (batch 1)
     with one BLAS thread (core.blas), so its floats do not depend on the batch, on which other
@@ -171,10 +172,11 @@ def _motion(model, style, seed, k, X, target, st, beats=None):
     contacts = (contacts > 0.5).astype(np.float64)
     rot, root = seam.inertialize(rot, root, model.seed_frames, model.fps)     # no pop at the seed's end
     info = {}
-    if beats is not None and st.beat_sync > 0 and len(beats) >= 2:
+    beats = beats_mod.as_beats(beats)
+    if beats is not None and st.beat_sync > 0 and len(beats.times) >= 2:
         pos = skeleton.fk(model.skel, rot, root)[0]
         rot, root, contacts, sync_info = beatsync.sync(rot, root, contacts, pos, model.fps, beats, st.beat_sync,
-                                                       start_s=model.seed_frames / model.fps)
+                                                       start_s=model.seed_frames / model.fps, style=style)
         info.update(sync_info)
     if st.keep_on_stage:
         root = stage.keep_on_stage(root, model.fps, model.stage_radius.get(style))
