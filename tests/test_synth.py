@@ -249,6 +249,31 @@ def test_foot_lock_reduces_sliding():
     assert np.all(p[:, i["LeftLeg"], 2] > mid[:, 2])   # knees bend forward, not backward
 
 
+def test_foot_lock_keeps_toe_and_tip_over_the_floor():
+    """A planted foot pitched steeply down, its toes bent back up: ball and tip both start under the
+    floor. Lifting only the lower one (the tip) left the ball under (1.7 cm in a modern take)."""
+    skel = Skeleton.default()
+    J = len(skel.names)
+    T = 10
+    rot = quat.identity((T, J))
+    root = np.zeros((T, 3))
+    root[:, 1] = 0.80
+    i = skel.index
+    rot[:, i["LeftFoot"]] = quat.from_axis_angle(np.array([1.0, 0.0, 0.0]), np.radians(70.0))
+    rot[:, i["LeftToe"]] = quat.from_axis_angle(np.array([1.0, 0.0, 0.0]), np.radians(-60.0))
+    contacts = np.ones((T, 2))
+
+    def lowest(r):
+        p, g = fk(skel, r, root)
+        tip = p[:, i["LeftToe"]] + quat.rotate(g[:, i["LeftToe"]], np.broadcast_to(skel.tips["LeftToe"], (T, 3)))
+        return p[:, i["LeftToe"], 1].min(), tip[:, 1].min()
+
+    before = lowest(rot)
+    after = lowest(footlock.lock_feet(skel, rot, root, contacts))
+    print(f"ball, tip height: {before} -> {after}")
+    assert min(before) < -0.02 and min(after) > -1e-3
+
+
 def test_stroke_to_keys_and_merge():
     xs = [10.2, 12.0, 11.0, 20.7, 30.1]
     ys = [0.0, 1.0, 0.5, 1.0, 0.0]

@@ -10,6 +10,7 @@ from .skeleton import fk, fk_update
 BLEND_FRAMES = 4
 MIN_CONTACT_FRAMES = 3
 SWING_CLEARANCE = 0.025    # m: a swinging foot's toes stay this far over the floor (see lock_feet)
+LIFT_PASSES = 3
 
 
 def two_bone_ik(a, b, c, t, a_gr, b_gr, a_lr, b_lr, hinge=None, eps=1e-4):
@@ -146,8 +147,12 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
             # a foot off the floor keeps its toes SWING_CLEARANCE up (eased to 0 around contacts):
             # measured, swing feet brushing the floor made most of the sliding (4-16x the real dances')
             lift_floor = floor + clearance * (1.0 - weight)
-            rot = _lift_toes(skel, rot, pos, grot, ankle, toe, lift_floor)
-            fk_update(skel, rot, pos, grot, hip)
+            for _ in range(LIFT_PASSES):    # lifting the lower of toe and tip can leave the other under
+                lifted = _lift_toes(skel, rot, pos, grot, ankle, toe, lift_floor)
+                if lifted is rot:
+                    break
+                rot = lifted
+                fk_update(skel, rot, pos, grot, hip)
     return quat.continuity(rot, axis=0)
 
 
