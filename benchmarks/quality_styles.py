@@ -3,7 +3,8 @@ mode: FID_k (AIST++ kinetic features of 5 s windows, hop 1 s, against the style'
 as a ratio to the validation dances' own FID_k (x1 = as real as unseen real dances), foot skating
 as a ratio to the validation dances', the seam (fastest joint in the first 1.5 s over the take's
 99th percentile), frames with a foot more than 1 cm below the floor, and travel (farthest from
-the start within 30 s) beside the real dances'. Mean and spread over seeds.
+the start within 30 s) beside the real dances', and jitter (the share of joint-velocity power at
+7-15 Hz, core.dejitter) as a ratio to the validation dances'. Mean and spread over seeds.
 Music mode: the validation dance's own song where the data has audio (Tang: waltz, rumba,
 cha-cha), else (CMU modern, salsa: no audio) the validation dance's own melody line, a held-out
 line; Beat Sync off (benchmarks/beats.py measures it on). Foot skating: the horizontal speed of
@@ -20,7 +21,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from dance_synth_addon.core import features, melody, skeleton, synth  # noqa: E402
+from dance_synth_addon.core import dejitter, features, melody, skeleton, synth  # noqa: E402
 from training import data as data_mod, evaluate as E  # noqa: E402
 from training.evaluate import foot_points, lowest_foot, skating, travel  # noqa: E402,F401 - the per-style measures
 
@@ -64,6 +65,7 @@ def main():
         real_skate = np.mean([skating(dskel, p, g, fps) for p, g in val_pg])
         real_travel = [travel(p, fps) for p, _ in val_pg]
         real_below = np.mean(np.concatenate([lowest_foot(dskel, p, g) < -BELOW_M for p, g in val_pg]))
+        real_jitter = np.median([dejitter.jitter_share(p, fps) for p, _ in val_pg])
         res = {"unit": unit, "real_travel": real_travel, "real_below": real_below, "n_val": len(val)}
         T = int(args.seconds * fps)
         for mode in ("random", "music"):
@@ -85,7 +87,8 @@ def main():
                                  "skate": skating(skel, pos, grot, fps) / real_skate,
                                  "seam": seam_ratio(pos, fps),
                                  "below": float(np.mean(lowest_foot(skel, pos, grot) < -BELOW_M)),
-                                 "travel": travel(pos, fps)})
+                                 "travel": travel(pos, fps),
+                                 "jitter": dejitter.jitter_share(pos[model.seed_frames:], fps) / real_jitter})
             res[mode] = per_seed
         rows.append((style, res))
         print(style, "done", flush=True)
@@ -108,10 +111,11 @@ def ms(vals, fmt="{:.2f}"):
 
 def table(rows, args):
     out = ["| style | mode | FID_k (x real) per seed | foot skating (x real) | seam (x p99; median / max) | "
-           "foot > 1 cm below floor | travel in 30 s, m (real) |", "|---|---|---|---|---|---|---|"]
+           "foot > 1 cm below floor | travel in 30 s, m (real) | 7-15 Hz jitter (x real) |",
+           "|---|---|---|---|---|---|---|---|"]
     for style, res in rows:
         if res is None:
-            out.append(f"| {style} | - | no validation dances | | | | |")
+            out.append(f"| {style} | - | no validation dances | | | | | |")
             continue
         for mode in ("random", "music"):
             r = res[mode]
@@ -120,7 +124,7 @@ def table(rows, args):
             out.append(f"| {style} | {mode} | {fids} | {ms([x['skate'] for x in r])} | "
                        f"{np.median(seams):.2f} / {np.max(seams):.2f} | {ms([100 * x['below'] for x in r], '{:.1f}')} % "
                        f"(real {100 * res['real_below']:.1f} %) | {ms([x['travel'] for x in r], '{:.1f}')} "
-                       f"({', '.join(f'{t:.1f}' for t in res['real_travel'])}) |")
+                       f"({', '.join(f'{t:.1f}' for t in res['real_travel'])}) | {ms([x['jitter'] for x in r])} |")
     return out
 
 

@@ -339,13 +339,14 @@ def test_torch_foot_positions_and_pfc_match_numpy_decode_fk_and_evaluate():
 
 
 
-def test_calibrate_writes_stage_radii_the_runtime_reads(tmp_path, data_dir):
+def test_calibrate_writes_stage_radii_and_jitter_shares_the_runtime_reads(tmp_path, data_dir):
     from conftest import tiny_weights
     from training import calibrate
     path = tiny_weights(str(tmp_path / "w.npz"))
-    radii = calibrate.main([path, "--data-dir", data_dir])
-    assert set(radii) == {"waltz", "salsa"}                       # the styles with training dances here
+    radii, shares = calibrate.main([path, "--data-dir", data_dir])
+    assert set(radii) == set(shares) == {"waltz", "salsa"}       # the styles with training dances here
     model = synth.Model(path)
     assert model.stage_radius == radii and all(0.1 <= r <= 100 for r in radii.values())
+    assert model.jitter_share == shares and all(0.0 <= v <= 1.0 for v in shares.values())
     m = synth.generate("salsa", 5.0, seed=1, model=model)[0]
-    assert np.isfinite(m.root_pos).all()
+    assert np.isfinite(m.root_pos).all() and "jitter_sigma" in m.info

@@ -14,14 +14,20 @@ MUSIC_SIGMA_S = 0.25   # onset envelopes are spikier than joint speeds
 CONTROL_POINTS = 12    # paper: 12 points over the next second
 
 
+def gaussian_kernel(sigma):
+    """The sampled, normalised Gaussian of gaussian_smooth: taps at -r..r, r = ceil(4 sigma)."""
+    r = int(np.ceil(4.0 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    return k / k.sum()
+
+
 def gaussian_smooth(x, sigma):
     """Gaussian filter along axis 0 with edge ('nearest') padding; sigma in samples."""
     x = np.asarray(x, dtype=np.float64)
     if sigma <= 0 or x.shape[0] == 0:
         return x.copy()
-    r = int(np.ceil(4.0 * sigma))
-    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
-    k /= k.sum()
+    k = gaussian_kernel(sigma)
+    r = len(k) // 2
     pad = np.concatenate([np.repeat(x[:1], r, 0), x, np.repeat(x[-1:], r, 0)], axis=0)
     if x.ndim == 1:
         return np.convolve(pad, k, mode="valid")

@@ -59,6 +59,7 @@ class Model:
         self.control_scale = float(meta["control_scale"])
         self.melody_stats = meta["melody_stats"]
         self.stage_radius = dict(meta.get("sampling", {}).get("stage_radius", {}))
+        self.jitter_share = dict(meta.get("sampling", {}).get("jitter_share", {}))
         self.seed_frames = int(self.cfg["seed_frames"])
         self.seeds = tensors.get("seeds")
         self.seed_styles = tensors.get("seed_styles")

@@ -27,6 +27,7 @@ class Settings:
     (audio/MIDI: mapped by rank). beat_sync: 0..1, how far the take is re-timed onto the music's
     beats (core.beatsync; 0 = off; needs beats passed to generate).
     keep_on_stage: ease the slow wandering into the style's floor area (core.stage; False: free).
+    dejitter: smooth the generated frames down to the style's 7-15 Hz share (core.dejitter).
     """
     temperature: float = 1.0
     foot_lock: bool = True
@@ -38,6 +39,7 @@ class Settings:
     melody_source: str = "curve"
     beat_sync: float = 0.0
     keep_on_stage: bool = True
+    dejitter: bool = True
 
     @classmethod
     def of(cls, settings=None, **overrides):

@@ -5,7 +5,7 @@ one model with the control switched on or off. Output: one Motion per take.
 """
 import numpy as np
 
-from . import beats as beats_mod, beatsync, blas, features, footlock, melody as melody_mod, seam, skeleton, stage
+from . import beats as beats_mod, beatsync, blas, dejitter, features, footlock, melody as melody_mod, seam, skeleton, stage
 from .control import CONTROL_GAIN
 from .errors import Cancelled, InputError, WeightsError
 from .model import Model, Motion, load_model, seed_from_motion
@@ -161,7 +161,7 @@ def _seeded_frames(model, style, T, seed_motion, rng):
 
 
 def _motion(model, style, seed, k, X, target, st, beats=None):
-    """Normalised frames (T, D) of take k -> Motion (decoded, seam inertialized, beat-synced, kept on
+    """Normalised frames (T, D) of take k -> Motion (decoded, jitter-filtered, seam inertialized, beat-synced, kept on
     its style's stage (core.stage), feet locked, melody line measured).
     Non-finite frames (weights that blow up) are an error, never a file full of nan."""
     check_finite(model, X, f"take {k + 1}")
@@ -170,8 +170,11 @@ def _motion(model, style, seed, k, X, target, st, beats=None):
     if not (np.isfinite(rot).all() and np.isfinite(root).all()):
         raise WeightsError(f"{model.path}: the decoded take {k + 1} is not finite; these weights are not usable")
     contacts = (contacts > 0.5).astype(np.float64)
-    rot, root = seam.inertialize(rot, root, model.seed_frames, model.fps)     # no pop at the seed's end
     info = {}
+    if st.dejitter and style in model.jitter_share:
+        rot, root, info["jitter_sigma"] = dejitter.dejitter(model.skel, rot, root, model.fps, model.seed_frames,
+                                                            model.jitter_share[style])
+    rot, root = seam.inertialize(rot, root, model.seed_frames, model.fps)     # no pop at the seed's end
     beats = beats_mod.as_beats(beats)
     if beats is not None and st.beat_sync > 0 and len(beats.times) >= 2:
         pos = skeleton.fk(model.skel, rot, root)[0]

@@ -52,8 +52,11 @@ def expected_shapes(cfg, D, n_styles):
 
 
 # optional meta "sampling": {"stage_radius": {style: m}}, how far a take's slow wandering may go
-# (core/stage.py), from the style's training dances (training/calibrate.py); absent = no bound
+# (core/stage.py), and {"jitter_share": {style: share}}, the share of joint-velocity power at
+# 7-15 Hz a take is smoothed down to (core/dejitter.py); both from the style's training dances
+# (training/calibrate.py); absent = no bound, no filter
 STAGE_RADIUS_RANGE = (0.1, 100.0)
+JITTER_SHARE_RANGE = (0.0, 1.0)         # a share of the power
 
 
 def _int_in(v, lo, hi):
@@ -106,6 +109,11 @@ def check_limits(meta, name="weights"):
             or not all(_number_in(v, *STAGE_RADIUS_RANGE) for v in radii.values()):
         raise WeightsError(f"{name}: sampling stage_radius must map styles to metres from "
                            f"{STAGE_RADIUS_RANGE[0]:g} to {STAGE_RADIUS_RANGE[1]:g}")
+    shares = sampling.get("jitter_share", {})
+    if not isinstance(shares, dict) or not set(shares) <= set(styles) \
+            or not all(_number_in(v, *JITTER_SHARE_RANGE) for v in shares.values()):
+        raise WeightsError(f"{name}: sampling jitter_share must map styles to shares from "
+                           f"{JITTER_SHARE_RANGE[0]:g} to {JITTER_SHARE_RANGE[1]:g}")
 
 
 def validate(tensors, meta, name="weights"):
