@@ -11,7 +11,7 @@ line; Beat Sync off (benchmarks/beats.py measures it on). Foot skating: the hori
 each foot point within 2.5 cm of the floor, weighted by 2 - 2^(h / 2.5 cm). Writes
 benchmarks/RESULTS_styles.md.
 
-    python benchmarks/quality_styles.py [--seeds 4] [--seconds 30]
+    python benchmarks/quality_styles.py [--seeds 8] [--seconds 30]
 """
 import argparse
 import os
@@ -34,15 +34,9 @@ def decode(skel, feats):
     return skeleton.fk(skel, rot, root)
 
 
-def seam_ratio(pos, fps):
-    v = (np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps).max(1)
-    k = int(SEAM_S * fps)
-    return float(v[:k].max() / max(np.percentile(v[k:], 99), 1e-9))
-
-
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--seeds", type=int, default=8)       # 4 hid seams of 2.7-6.7x that 8 show
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "RESULTS_styles.md"))
     args = ap.parse_args()
@@ -85,7 +79,7 @@ def main():
                 k = np.array(E.kinetic_windows(pos[model.seed_frames:], fps))
                 per_seed.append({"fid_k": E.frechet(k, ref) / unit,
                                  "skate": skating(skel, pos, grot, fps) / real_skate,
-                                 "seam": seam_ratio(pos, fps),
+                                 "seam": E.seam_ratio(pos, fps, SEAM_S),
                                  "below": float(np.mean(lowest_foot(skel, pos, grot) < -BELOW_M)),
                                  "travel": travel(pos, fps),
                                  "jitter": dejitter.jitter_share(pos[model.seed_frames:], fps) / real_jitter})

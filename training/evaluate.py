@@ -128,6 +128,14 @@ def melody_line(skel, pos, fps):
     return melody.dance_melody_line(pos, fps, skel.idx(MELODY_JOINTS))
 
 
+def seam_ratio(pos, fps, first_s=1.5):
+    """The fastest joint speed in a take's first first_s seconds (its seed clip and the hand-off)
+    over the 99th percentile of the fastest joint's speed after them (above 1.5: a pop)."""
+    v = (np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps).max(1)
+    k = int(first_s * fps)
+    return float(v[:k].max() / max(np.percentile(v[k:], 99), 1e-9))
+
+
 def beat_align_score(motion_b, music_b, sigma=BAS_SIGMA_S):
     if len(music_b) == 0 or len(motion_b) == 0:
         return float("nan")
