@@ -229,13 +229,18 @@ def test_two_bone_ik_reaches_target():
     assert np.abs(p2[reach, a] - target[reach]).max() < 1e-6
 
 
-def test_foot_lock_reduces_sliding():
+def standing(T):
+    """The dance skeleton in its rest pose for T frames, hips at 0.8 m (knees can bend: pinned
+    feet stay reachable) -> (skel, local_rot, root_pos)."""
     skel = Skeleton.default()
-    J = len(skel.names)
-    T = 60
-    rot = quat.identity((T, J))
     root = np.zeros((T, 3))
-    root[:, 1] = 0.80                              # knees can bend: the pinned feet are reachable
+    root[:, 1] = 0.80
+    return skel, quat.identity((T, len(skel.names))), root
+
+
+def test_foot_lock_reduces_sliding():
+    T = 60
+    skel, rot, root = standing(T)
     root[:, 2] = np.linspace(0, 0.3, T)           # the body drifts while the feet should stay
     contacts = np.ones((T, 2))
     before = footlock.foot_skate(skel, rot, root, contacts, 30.0)
@@ -252,12 +257,8 @@ def test_foot_lock_reduces_sliding():
 def test_foot_lock_keeps_toe_and_tip_over_the_floor():
     """A planted foot pitched steeply down, its toes bent back up: ball and tip both start under the
     floor. Lifting only the lower one (the tip) left the ball under (1.7 cm in a modern take)."""
-    skel = Skeleton.default()
-    J = len(skel.names)
     T = 10
-    rot = quat.identity((T, J))
-    root = np.zeros((T, 3))
-    root[:, 1] = 0.80
+    skel, rot, root = standing(T)
     i = skel.index
     rot[:, i["LeftFoot"]] = quat.from_axis_angle(np.array([1.0, 0.0, 0.0]), np.radians(70.0))
     rot[:, i["LeftToe"]] = quat.from_axis_angle(np.array([1.0, 0.0, 0.0]), np.radians(-60.0))
@@ -444,12 +445,8 @@ def test_foot_lock_eases_between_two_pins_without_a_jump():
     """Two contacts of one foot 6 frames apart, their pins 0.3 m apart: the foot travels between
     them over the gap; no frame carries it much farther than its share (it jumped 0.4 of the
     distance in one frame where one pin's ease-out met the next one's ease-in)."""
-    skel = Skeleton.default()
-    J = len(skel.names)
     T = 50
-    rot = quat.identity((T, J))
-    root = np.zeros((T, 3))
-    root[:, 1] = 0.80
+    skel, rot, root = standing(T)
     root[:, 2] = np.linspace(0, 0.5, T)                # the body walks on; the foot is planted twice
     contacts = np.zeros((T, 2))
     contacts[0:20, 0] = contacts[26:50, 0] = 1
