@@ -232,8 +232,8 @@ def beat_track(y, sr, bar=None, onset=None):
     if onset is None:
         onset = song_onsets(y, sr)[1]
     env, rate, S_db = onset
-    given_bar = bar
-    bar = 4 if bar is None else int(bar)
+    estimate = bar is None
+    bar = 4 if estimate else int(bar)
     duration = len(y) / float(sr)
     if env.max() <= 0 or len(env) < int(2 * rate):
         bpm = START_BPM
@@ -252,7 +252,7 @@ def beat_track(y, sr, bar=None, onset=None):
         if len(times) < 4:
             times = np.arange(0.0, duration, 60.0 / bpm)
     phase = 0
-    if given_bar is None and steady:
+    if estimate and steady:
         bar, phase, _ = estimate_meter(times, env, rate, S_db, sr)
     return Beats(times, bpm, bar, steady, times[phase::bar].copy(), note)
 

@@ -77,9 +77,7 @@ def smooth(local_rot, root_pos, start, sigma):
 
 def dejitter(skel, local_rot, root_pos, fps, start, target):
     """-> (rot, root, sigma): the take with its frames from `start` smoothed down to the style's
-    jitter share `target` (None: unchanged)."""
-    if target is None:
-        return np.array(local_rot, copy=True), np.array(root_pos, np.float64, copy=True), 0.0
+    jitter share `target`."""
     pos = fk(skel, local_rot, root_pos)[0]
     sigma = width_for(pos[start:], fps, target)
     rot, root = smooth(local_rot, root_pos, start, sigma)
