@@ -143,7 +143,10 @@ def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clea
     skel, rot, root, contacts, fps, start = bake.read_motion(dance_arm, action)
     switches, follows = bonemap.rig_extras(names)     # once, for the transfer and the keyed switches
     rig = rig_description(rig_obj, follows).subset(mapping.values())
-    res = rt.retarget(skel, rot, root, rig, mapping, contacts=contacts, clean_feet=clean_feet)
+    # the body's up and facing snap to the world's axes or the armature's own (a rig under a turned
+    # empty, or lying as an importer left it)
+    axes = np.concatenate([np.eye(3), bake.to_core(_orthonormal(np.array(rig_obj.matrix_world)[:3, :3]).T)])
+    res = rt.retarget(skel, rot, root, rig, mapping, contacts=contacts, clean_feet=clean_feet, axes=axes)
     if res.tilt > TILT_WARN_DEG:
         report.append(("WARNING", f"{rig_obj.name}'s rest pose leans {res.tilt:.0f} degrees from world up; "
                                   "the dance follows the rig's own up"))

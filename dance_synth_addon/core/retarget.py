@@ -136,11 +136,27 @@ def body_axes(up_from, up_to, left, right):
     return up, np.cross(lat, up)
 
 
-def rig_frame(rig, mapping):
+SNAP_DEG = 15.0   # a body axis this close to an axis of the world or the armature is that axis
+
+
+def snap_axis(v, axes, max_deg=SNAP_DEG):
+    """v (unit) replaced by the nearest of +-axes (rows, unit) if within max_deg, else v."""
+    if len(axes) == 0:
+        return v
+    axes = np.concatenate([axes, -axes])
+    cos = axes @ v
+    k = int(np.argmax(cos))
+    return axes[k].copy() if cos[k] >= np.cos(np.radians(max_deg)) else v
+
+
+def rig_frame(rig, mapping, axes=None):
     """The rotation taking core's body frame (Y up, facing +Z) to the rig's rest frame, read off its
     rest pose: up from the midpoint of the feet to the head (or neck, chest), facing from the
-    left-to-right line of the hips and shoulders. -> (quaternion, up tilt from core's +Y in degrees,
-    facing in degrees about up, 0 = +Z)."""
+    left-to-right line of the hips and shoulders. Each is snapped to the nearest of `axes` (rows,
+    unit; default the world axes; give the armature's too) within SNAP_DEG: a body's head sits a
+    degree or two ahead of its feet, and a dance that follows that lean travels on a tilted floor
+    (1.4 degrees: 2 cm under the floor a metre from the start). -> (quaternion, up tilt from core's
+    +Y in degrees, facing in degrees about up, 0 = +Z)."""
     def head(j):
         return rig.heads[rig.index(mapping[j])]
     top = next((head(j) for j in ("Head", "Neck", "Chest") if j in mapping), None)
@@ -152,6 +168,10 @@ def rig_frame(rig, mapping):
     up, fwd = body_axes(feet, top, lat_l, lat_r)
     if np.linalg.norm(up) < 0.5 or np.linalg.norm(fwd) < 0.5:
         return quat.identity(), 0.0, 0.0
+    axes = np.eye(3) if axes is None else np.asarray(axes, np.float64)
+    up = snap_axis(up, axes)
+    fwd = _unit(fwd - up * (fwd @ up))
+    fwd = snap_axis(fwd, axes[np.abs(axes @ up) < 1e-6])    # only axes square to the up chosen
     # the rotation whose columns are the rig's left, up, forward: core's X, Y, Z go there
     R = np.column_stack([np.cross(up, fwd), up, fwd])
     q = quat.normalize(quat.from_matrix(R))
@@ -204,10 +224,11 @@ class RetargetResult:
     facing: float = 0.0      # the rig's rest facing, degrees about up (0 = core +Z)
 
 
-def retarget(skel, local_rot, root_pos, rig, mapping, contacts=None, clean_feet=False):
+def retarget(skel, local_rot, root_pos, rig, mapping, contacts=None, clean_feet=False, axes=None):
     """Dance motion -> RetargetResult for `rig` (world space, core axes). mapping: dance joint ->
-    target bone name. The dance starts where the rig stands and faces where it faces."""
-    A, tilt, facing = rig_frame(rig, mapping)
+    target bone name; axes: as rig_frame's. The dance starts where the rig stands and faces where it
+    faces."""
+    A, tilt, facing = rig_frame(rig, mapping, axes)
     origin = rig.heads[rig.index(mapping["Hips"])].copy()
     own = TargetRig(rig.names, rig.parents, rig.heads - origin, rig.tails - origin, rig.rest).rotated(quat.inv(A))
     res = _retarget_upright(skel, local_rot, root_pos, own, mapping, contacts, clean_feet)
