@@ -50,10 +50,10 @@ test-blender: $(VENV)/.runtime
 addon: $(VENV)/.runtime
 	$(PY) build_addon.py
 
-# Rebuild the bundled weights from ../shared/data (about 100 minutes on 2 cores): train the base model
+# Rebuild the bundled weights from ../shared/data (about 125 minutes on 2 cores): train the base model
 # (training/config.py preset cpu), export it, fine-tune it for melody control (the shipped recipe is
 # finetune_control.py's defaults: 249 iterations, lr 3e-5, melody weight 1.0), export that and
-# write each style's stage radius and jitter share into it (training/calibrate.py, seconds).
+# write each style's stage radius, jitter share and screened seed clips into it (training/calibrate.py, 22 min).
 weights: $(VENV)/.train
 	$(PY) training/train.py --preset cpu --run-dir runs/base
 	$(PY) training/export.py runs/base/last.pt --out runs/base.npz

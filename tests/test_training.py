@@ -343,10 +343,13 @@ def test_calibrate_writes_stage_radii_and_jitter_shares_the_runtime_reads(tmp_pa
     from conftest import tiny_weights
     from training import calibrate
     path = tiny_weights(str(tmp_path / "w.npz"))
-    radii, shares = calibrate.main([path, "--data-dir", data_dir])
+    before = synth.Model(path).seeds.copy()
+    radii, shares = calibrate.main([path, "--data-dir", data_dir, "--seed-candidates", "10", "--screen-seconds", "4"])
     assert set(radii) == set(shares) == {"waltz", "salsa"}       # the styles with training dances here
     model = synth.Model(path)
     assert model.stage_radius == radii and all(0.1 <= r <= 100 for r in radii.values())
     assert model.jitter_share == shares and all(0.0 <= v <= 1.0 for v in shares.values())
     m = synth.generate("salsa", 5.0, seed=1, model=model)[0]
     assert np.isfinite(m.root_pos).all() and "jitter_sigma" in m.info
+    # seed clips re-chosen from the training windows: 8 per style, real frames of the data
+    assert model.seeds.shape == (16,) + before.shape[1:] and not np.array_equal(model.seeds[:len(before)], before)

@@ -2,9 +2,14 @@
 meta: sampling.stage_radius (core/stage.py), how far a take's slow wandering may go, the 90th
 percentile over the style's training dances of how far their slow path (2 s smoothing) gets in
 30 s; sampling.jitter_share (core/dejitter.py), the median over them of the share of joint-velocity
-power at 7-15 Hz. Validation dances are not read: they stay the unit of the benchmarks.
+power at 7-15 Hz; and the seed clips takes start from (tensors seeds, seed_styles): of
+SEED_CANDIDATES windows of the style's training dances, the SEEDS_PER_STYLE this weights file's
+model continues most smoothly (the largest seam, evaluate.seam_ratio, over SCREEN_TAKES random and
+SCREEN_TAKES melody-driven SCREEN_S takes from each), as how a clip hands over depends on the clip
+and the model together. Validation dances are not read: they stay the unit of the benchmarks.
 
-    python training/calibrate.py [WEIGHTS] [--data-dir DIR] [--dry-run]
+    python training/calibrate.py [WEIGHTS] [--data-dir DIR] [--dry-run] [--seed-candidates 32]
+                                 [--screen-seconds 30]      # about 22 minutes on the bundled weights
 """
 import argparse
 import os
@@ -14,10 +19,53 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from dance_synth_addon.core import dejitter, features, skeleton, stage, weights as wmod  # noqa: E402
-from training import data as data_mod  # noqa: E402
+from dance_synth_addon.core import dejitter, features, model as model_mod, skeleton, stage, synth, weights as wmod  # noqa: E402
+from training import data as data_mod, evaluate  # noqa: E402
 
 STAGE_PERCENTILE = 90
+SEEDS_PER_STYLE = 8
+SEED_CANDIDATES = 32
+SCREEN_TAKES = 3
+SCREEN_S = 30.0              # as long as the benchmark's takes: the seam's unit is the take's own p99
+
+
+def seed_clips(seqs, styles, frames, rng, model=None, candidates=SEED_CANDIDATES, screen_s=SCREEN_S):
+    """SEEDS_PER_STYLE windows of `frames` of each style's training dances -> (clips (n, frames, D)
+    float32, style ids (n,)): drawn at random, or with a core model the smoothest hand-offs of
+    `candidates` (screening takes of screen_s)."""
+    clips, ids = [], []
+    for si, st in enumerate(styles):
+        cand = [d for d in seqs if d["style"] == st and not d["valid"] and len(d["features"]) > frames + 1]
+        if not cand:
+            continue
+        wins = []
+        for _ in range(max(candidates, SEEDS_PER_STYLE) if model is not None else SEEDS_PER_STYLE):
+            d = cand[int(rng.integers(len(cand)))]
+            s = int(rng.integers(0, len(d["features"]) - frames))
+            wins.append((np.asarray(d["features"][s:s + frames], np.float32), d, s))
+        if model is not None:
+            worst = [_worst_seam(model, st, w, d, s, k, screen_s) for k, (w, d, s) in enumerate(wins)]
+            keep = np.argsort(worst)[:SEEDS_PER_STYLE]
+            print(f"  {st}: worst seam of the kept clips {np.round(np.sort(worst)[:SEEDS_PER_STYLE], 2).tolist()}, "
+                  f"of all {np.median(worst):.2f} median", flush=True)
+            wins = [wins[k] for k in keep]
+        clips += [w for w, _, _ in wins]
+        ids += [si] * len(wins)
+    return np.stack(clips).astype(np.float32), np.asarray(ids, dtype=np.int64)
+
+
+def _worst_seam(model, style, clip, d, start, k, seconds):
+    """The largest seam of the screening takes from one clip: random, and driven by the clip's own
+    dance's melody line from where the clip ends."""
+    n = int(seconds * model.fps)
+    line = np.asarray(d["melody"], np.float64)[start + len(clip) - model.seed_frames:][:n]
+    line = np.concatenate([line, np.full(n - len(line), line[-1] if len(line) else 0.0)]) if len(line) < n else line
+    out = []
+    for j in range(SCREEN_TAKES):
+        for melody in (None, line):
+            m = synth.generate(style, seconds, seed=1000 * k + j, model=model, seed_motion=clip, melody=melody)[0]
+            out.append(evaluate.seam_ratio(skeleton.fk(model.skel, m.local_rot, m.root_pos)[0], model.fps))
+    return max(out)
 
 
 def stage_radii(skel, seqs, styles, fps):
@@ -46,7 +94,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("weights", nargs="?", default=wmod.DEFAULT_PATH)
     ap.add_argument("--data-dir", default=data_mod.DATA_DIR)
-    ap.add_argument("--dry-run", action="store_true", help="print the radii, do not rewrite the file")
+    ap.add_argument("--dry-run", action="store_true", help="print what it finds, do not rewrite the file")
+    ap.add_argument("--seed-candidates", type=int, default=SEED_CANDIDATES)
+    ap.add_argument("--screen-seconds", type=float, default=SCREEN_S)
     a = ap.parse_args(argv)
     tensors, meta = wmod.load(a.weights)
     skel, seqs, _ = data_mod.load_dataset(meta["fps"], a.data_dir, log=lambda *_: None)
@@ -54,10 +104,14 @@ def main(argv=None):
     print("stage radius (m): " + ", ".join(f"{k} {v:.2f}" for k, v in radii.items()))
     shares = jitter_shares(skel, seqs, meta["styles"], meta["fps"])
     print("jitter share (7-15 Hz): " + ", ".join(f"{k} {v:.4f}" for k, v in shares.items()))
+    meta["sampling"] = dict(meta.get("sampling", {}), stage_radius=radii, jitter_share=shares)
+    model = model_mod.Model(loaded=(tensors, meta))
+    seeds, ids = seed_clips(seqs, meta["styles"], model.seed_frames, np.random.default_rng(0), model,
+                            a.seed_candidates, a.screen_seconds)
+    print(f"seed clips: {len(seeds)}, per style the smoothest hand-offs of {a.seed_candidates}")
     if not a.dry_run:
-        meta["sampling"] = dict(meta.get("sampling", {}), stage_radius=radii, jitter_share=shares)
-        wmod.save(a.weights, tensors, meta)
-        print(f"wrote sampling.stage_radius and sampling.jitter_share into {a.weights}")
+        wmod.save(a.weights, dict(tensors, seeds=seeds, seed_styles=ids), meta)
+        print(f"wrote sampling.stage_radius, sampling.jitter_share and the seed clips into {a.weights}")
     return radii, shares
 
 
