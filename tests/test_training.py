@@ -353,3 +353,28 @@ def test_calibrate_writes_stage_radii_and_jitter_shares_the_runtime_reads(tmp_pa
     assert np.isfinite(m.root_pos).all() and "jitter_sigma" in m.info
     # seed clips re-chosen from the training windows: 8 per style, real frames of the data
     assert model.seeds.shape == (16,) + before.shape[1:] and not np.array_equal(model.seeds[:len(before)], before)
+
+
+def test_resample_folds_no_marker_noise_into_the_model_band():
+    """120 fps -> 30 fps: a 3 Hz step rhythm passes, 40 Hz marker noise does not come back as a
+    10 Hz wobble (taken every 4th frame it would, at full size); agrees with scipy's polyphase
+    resampler (an independent anti-aliased decimation) in band."""
+    from scipy.signal import resample_poly
+    fps_in, T = 120.0, 1200
+    t = np.arange(T) / fps_in
+    slow = np.sin(2 * np.pi * 3.0 * t)
+    noise = 0.2 * np.sin(2 * np.pi * 40.0 * t + 0.3)
+    lm = {"Hips": np.stack([slow + noise, np.zeros(T), slow], axis=1)}
+    out = D.resample(lm, fps_in, 30.0)["Hips"]
+    t30 = np.arange(len(out)) / 30.0
+    inner = slice(15, -15)                                     # away from the filter's edges
+    resid = out[inner, 0] - np.sin(2 * np.pi * 3.0 * t30[inner])
+    assert np.abs(resid).max() < 0.01                          # 40 Hz gone, 3 Hz kept to 1 %
+    ref = resample_poly(lm["Hips"][:, 0], 1, 4)[:len(out)]
+    assert np.abs(out[inner, 0] - ref[inner]).max() < 0.02
+    plain = lm["Hips"][::4, 0]                                 # decimation without a low-pass
+    assert np.abs(plain[inner] - np.sin(2 * np.pi * 3.0 * t30[inner])).max() > 0.15
+    # the same rate, or more frames: untouched / plain interpolation
+    assert D.resample(lm, 30.0, 30.0) is lm
+    up = D.resample({"Hips": out}, 30.0, 60.0)["Hips"]
+    np.testing.assert_allclose(up[::2], out[:len(up[::2])], atol=1e-12)

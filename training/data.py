@@ -6,7 +6,7 @@ Path per kind of source (one for all): joint positions -> core.skeleton.solve_ro
    rest poses and proportions (the salsa rig is 1.3 m tall). Their FK positions go through the same
    solver, so every source lands on one rest pose and one set of bone lengths with one definition
    of each joint's twist; a per-rig rotation retarget would need a hand-made rest alignment per rig.
-Each sequence: landmarks (m, Y-up) -> resampled to the model fps -> floor at y=0 -> rotations ->
+Each sequence: landmarks (m, Y-up) -> low-passed and resampled to the model fps -> floor at y=0 -> rotations ->
 root scaled by leg length -> features, contacts, dance melody line; plus its mirror.
 Derived arrays are cached under cache/ (git-ignored).
 """
@@ -205,10 +205,29 @@ def read_source(kind, path):
 
 # ---- onto the dance skeleton ------------------------------------------------------------------
 
+ANTIALIAS_HZ = 12.0    # low-pass before taking fewer frames: under the 30 fps model's 15 Hz Nyquist
+
+
+def antialias(x, fps_in, fps_out, cutoff_hz=ANTIALIAS_HZ):
+    """x (T, ...) low-passed along time (zero-phase Butterworth, order 4 each way) before sampling it
+    at fps_out < fps_in. Without it the mocap's marker noise above 15 Hz folds into the model's band
+    (CMU modern at 60 fps: 13 % of the hips' velocity power is at 15-30 Hz; taken every other frame
+    its mean acceleration is 3.5 m/s^2, low-passed first 2.5)."""
+    from scipy.signal import butter, sosfiltfilt
+    cutoff = min(cutoff_hz, 0.4 * fps_out)
+    if fps_in <= fps_out * 1.01 or cutoff >= 0.5 * fps_in:
+        return x
+    sos = butter(4, cutoff, fs=fps_in, output="sos")
+    return sosfiltfilt(sos, x, axis=0) if len(x) > 3 * (2 * len(sos) + 1) else x
+
+
 def resample(lm, fps_in, fps_out):
+    """Landmarks {name: (T, 3)} at fps_in -> at fps_out (low-passed first when that is fewer frames;
+    linear interpolation between frames)."""
     T = next(iter(lm.values())).shape[0]
     if abs(fps_in - fps_out) < 1e-6:
         return lm
+    lm = {k: antialias(v, fps_in, fps_out) for k, v in lm.items()}
     t = np.arange(0.0, (T - 1) / fps_in + 1e-9, 1.0 / fps_out) * fps_in
     i0 = np.minimum(np.floor(t).astype(int), T - 1)
     i1 = np.minimum(i0 + 1, T - 1)
