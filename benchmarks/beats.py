@@ -57,11 +57,9 @@ def meter_rows(seqs):
     right = 0
     for folder, y in sorted(songs):
         expect = 3 if "_W_" in folder else 4
-        onset = beats.song_onsets(y, 22050)[1]
-        b = beats.beat_track(y, 22050, onset=onset)
-        _, _, margin = beats.estimate_meter(b.times, *onset, 22050)
+        b = beats.beat_track(y, 22050)
         right += b.bar == expect
-        rows.append(f"| {folder} | {len(y) / 22050:.0f} s | {b.tempo:.1f} | {expect} | {b.bar} | {margin:.2f} | "
+        rows.append(f"| {folder} | {len(y) / 22050:.0f} s | {b.tempo:.1f} | {expect} | {b.bar} | {b.meter_margin:.2f} | "
                     f"{b.downbeats[0] if len(b.downbeats) else float('nan'):.2f} s |")
     return ([f"{right} of {len(rows)} songs in their dance's meter; margin: the winner's score over the other meter's.", "",
              "| song | length | BPM | meter of the dance | estimated | margin | first downbeat |",
@@ -101,8 +99,8 @@ def main():
                                               if d.get("song") in val_songs][:1]
         ref = unit = real_skate = None
         if val and train:
-            ref = np.array([k for d in train for k in E.kinetic_windows(Q.decode(dskel, d["features"])[0], fps)])
-            vp = [Q.decode(dskel, d["features"]) for d in val]
+            ref = np.array([k for d in train for k in E.kinetic_windows(E.decode_fk(dskel, d["features"])[0], fps)])
+            vp = [E.decode_fk(dskel, d["features"]) for d in val]
             unit = E.frechet(np.array([k for p, _ in vp for k in E.kinetic_windows(p, fps)]), ref)
             real_skate = np.mean([Q.skating(dskel, p, g, fps) for p, g in vp])
         for song, y, sr in cases:

@@ -21,17 +21,12 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from dance_synth_addon.core import dejitter, features, melody, skeleton, synth  # noqa: E402
+from dance_synth_addon.core import dejitter, melody, skeleton, synth  # noqa: E402
 from training import data as data_mod, evaluate as E  # noqa: E402
 from training.evaluate import foot_points, lowest_foot, skating, travel  # noqa: E402,F401 - the per-style measures
 
 SEAM_S = 1.5
 BELOW_M = 0.01
-
-
-def decode(skel, feats):
-    rot, root, _ = features.decode(skel, feats)
-    return skeleton.fk(skel, rot, root)
 
 
 def main():
@@ -53,8 +48,8 @@ def main():
         if not val or not train:
             rows.append((style, None))
             continue
-        ref = np.array([k for d in train for k in E.kinetic_windows(decode(dskel, d["features"])[0], fps)])
-        val_pg = [decode(dskel, d["features"]) for d in val]
+        ref = np.array([k for d in train for k in E.kinetic_windows(E.decode_fk(dskel, d["features"])[0], fps)])
+        val_pg = [E.decode_fk(dskel, d["features"]) for d in val]
         unit = E.frechet(np.array([k for p, _ in val_pg for k in E.kinetic_windows(p, fps)]), ref)
         real_skate = np.mean([skating(dskel, p, g, fps) for p, g in val_pg])
         real_travel = [travel(p, fps) for p, _ in val_pg]

@@ -95,8 +95,9 @@ def oom_pah(bar, seconds=40.0, bpm=90.0, sr=22050, start_beat=1):
 def test_meter_and_downbeats_of_a_steady_song(bar):
     y, sr, down = oom_pah(bar)
     b = beats.beat_track(y, sr)
-    assert b.bar == bar
+    assert b.bar == bar and b.meter_margin > 0.1
     assert f_measure(down, b.downbeats) > 0.9
+    assert b.shifted(1.0).meter_margin == b.meter_margin
 
 
 @pytest.mark.parametrize("folder,bar", [("DANCE_W_20", 3), ("DANCE_W_29", 3), ("DANCE_R_2", 4), ("DANCE_C_4", 4)])
@@ -124,7 +125,7 @@ def test_example_song_downbeats_on_its_bar_lines():
 def test_meter_not_guessed_from_too_few_beats():
     y, sr, _ = oom_pah(3, seconds=10.0)
     b = beats.beat_track(y, sr)
-    assert b.bar == 4 and np.allclose(b.downbeats, b.times[::4])
+    assert b.bar == 4 and np.allclose(b.downbeats, b.times[::4]) and b.meter_margin == 0.0
 
 
 def test_tempo_outside_40_240_is_folded_and_said():

@@ -85,7 +85,7 @@ def jitter_shares(skel, seqs, styles, fps):
     for style in styles:
         ds = [d for d in seqs if d["style"] == style and not d["valid"] and not d["mirrored"]]
         if ds:
-            out[style] = float(np.median([dejitter.jitter_share(skeleton.fk(skel, *features.decode(skel, d["features"])[:2])[0], fps)
+            out[style] = float(np.median([dejitter.jitter_share(evaluate.decode_fk(skel, d["features"])[0], fps)
                                           for d in ds]))
     return out
 

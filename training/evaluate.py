@@ -557,9 +557,14 @@ def melody_consistency(cfg, model, seqs, songs, gains=(None, 0.0)):
     return rows
 
 
-def _pos_of(skel, feats):
+def decode_fk(skel, feats):
+    """Feature frames (T, D) -> (joint positions (T, J, 3), world rotations (T, J, 4))."""
     rot, root, _ = features.decode(skel, np.asarray(feats, np.float64))
-    return positions(skel, rot, root)
+    return fk(skel, rot, root)
+
+
+def _pos_of(skel, feats):
+    return decode_fk(skel, feats)[0]
 
 
 def _pairs_within(emb, seedg, key, differ):

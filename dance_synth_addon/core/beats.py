@@ -33,11 +33,12 @@ class Beats:
     steady: bool = True                # False: no steady beat was found (speech, rubato, silence)
     downbeats: np.ndarray = field(default_factory=lambda: np.zeros(0))   # (m,) bar starts, s
     note: str = ""                     # what the animator should know (folded tempo, no steady beat)
+    meter_margin: float = 0.0          # estimate_meter's margin (0: the bar was given or assumed)
 
     def shifted(self, offset_s):
         """The beats from offset_s on, on a clock that starts there (a take starting mid-song)."""
         t, d = np.asarray(self.times, np.float64) - offset_s, np.asarray(self.downbeats, np.float64) - offset_s
-        return Beats(t[t >= 0], self.tempo, self.bar, self.steady, d[d >= 0], self.note)
+        return Beats(t[t >= 0], self.tempo, self.bar, self.steady, d[d >= 0], self.note, self.meter_margin)
 
     def bar_positions(self):
         """Each beat's place in its bar (0 = downbeat, .. bar-1), or None without downbeats."""
@@ -251,10 +252,10 @@ def beat_track(y, sr, bar=None, onset=None):
         note = (note + "; " if note else "") + "no steady beat found; the beats are a guess"
         if len(times) < 4:
             times = np.arange(0.0, duration, 60.0 / bpm)
-    phase = 0
+    phase, margin = 0, 0.0
     if estimate and steady:
-        bar, phase, _ = estimate_meter(times, env, rate, S_db, sr)
-    return Beats(times, bpm, bar, steady, times[phase::bar].copy(), note)
+        bar, phase, margin = estimate_meter(times, env, rate, S_db, sr)
+    return Beats(times, bpm, bar, steady, times[phase::bar].copy(), note, margin)
 
 
 def grid(tempo_bpm, seconds, bar=4, offset_s=0.0):
