@@ -254,6 +254,28 @@ def test_foot_lock_reduces_sliding():
     assert np.all(p[:, i["LeftLeg"], 2] > mid[:, 2])   # knees bend forward, not backward
 
 
+def test_foot_lock_keeps_the_ball_of_a_pivoting_foot_in_place():
+    """A planted foot that pivots (90 degrees about up, a salsa turn) turns about its ball: the ball
+    stays, the ankle goes round it, the foot keeps its turn. Pinning the ankle instead swung the
+    ball round it (salsa skating 2-3x the real dances')."""
+    T = 30
+    skel, rot, root = standing(T)
+    i = skel.index
+    rot[:, i["LeftFoot"]] = quat.from_axis_angle(np.broadcast_to([0.0, 1.0, 0.0], (T, 3)), np.linspace(0.0, np.pi / 2, T))
+    contacts = np.ones((T, 2))
+    p0, _ = fk(skel, rot, root)
+    locked = footlock.lock_feet(skel, rot, root, contacts)
+    p, g = fk(skel, locked, root)
+    ball = p[:, i["LeftToe"], [0, 2]]
+    drift = np.linalg.norm(ball - ball.mean(0), axis=-1).max()
+    swing0 = np.linalg.norm(p0[:, i["LeftToe"], [0, 2]] - p0[0, i["LeftToe"], [0, 2]], axis=-1).max()
+    ankle = np.linalg.norm(p[:, i["LeftFoot"], [0, 2]] - p[0, i["LeftFoot"], [0, 2]], axis=-1).max()
+    print(f"ball moves {100 * drift:.2f} cm (unlocked {100 * swing0:.1f} cm), ankle {100 * ankle:.1f} cm")
+    assert swing0 > 0.1 and drift < 0.002 and ankle > 0.1
+    fwd = np.broadcast_to([0.0, 0.0, 1.0], (T, 3))
+    np.testing.assert_allclose(quat.rotate(g[:, i["LeftFoot"]], fwd), quat.rotate(rot[:, i["LeftFoot"]], fwd), atol=1e-6)
+
+
 def test_foot_lock_keeps_toe_and_tip_over_the_floor():
     """A planted foot pitched steeply down, its toes bent back up: ball and tip both start under the
     floor. Lifting only the lower one (the tip) left the ball under (1.7 cm in a modern take)."""

@@ -1,4 +1,4 @@
-"""Foot lock: pin each foot while the model says it is in contact, with two-bone IK on the leg,
+"""Foot lock: pin the ball of each foot while the model says it is in contact, with two-bone IK on the leg,
 blended in and out so the pinned stretches join the free motion without pops. Also keeps the
 ankles above the floor. Works on one take: local_rot (T, J, 4), root_pos (T, 3).
 """
@@ -86,8 +86,9 @@ def _ramps(T, segments):
 
 
 def _pinned_goal(ankle, segments):
-    """-> (goal (T, 3), weight (T,)): where the ankle should be, and how pinned it is (the largest
-    of the segments' ramps). On its pin (the mean ankle position of the contact) during a contact,
+    """Path (T, 3) of the pinned point (ball of the foot, or ankle) -> (goal (T, 3), weight (T,)):
+    where it should be, and how pinned it is (the largest of the segments' ramps). On its pin (its
+    mean position over the contact) during a contact,
     and eased between its own path and the pins around it: where the ease-out of one contact meets
     the ease-in of the next, both pull by their weights (normalised when they sum over 1), so the
     goal never jumps from one pin to the other in a frame."""
@@ -125,7 +126,15 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
     for ci, (hip, knee, ankle, toe) in enumerate(legs):
         low = rest[ankle, 1] if toe is None else min(rest[toe, 1], rest[ankle, 1])
         ankle_min = floor + (rest[ankle, 1] - low)  # ankle height when the foot is flat
-        goal, weight = _pinned_goal(pos[:, ankle], contact_segments(contacts[:, ci]))
+        # pin the ball of the foot (the toe joint), the ankle following the foot's own turn: a
+        # foot that pivots or lifts its heel keeps its ball in place (pinning the ankle swung the
+        # toes round it: salsa skating 0.018-0.045 m/s -> 0.008-0.019, the real dances' 0.006-0.013)
+        segs = contact_segments(contacts[:, ci])
+        if toe is None:
+            goal, weight = _pinned_goal(pos[:, ankle], segs)
+        else:
+            ball, weight = _pinned_goal(pos[:, toe], segs)
+            goal = ball + (pos[:, ankle] - pos[:, toe])
         goal[:, 1] = np.maximum(goal[:, 1], ankle_min)
         need = np.linalg.norm(goal - pos[:, ankle], axis=-1) > 1e-5
         if not np.any(need):
@@ -156,13 +165,18 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
     return quat.continuity(rot, axis=0)
 
 
-def _lift_toes(skel, rot, pos, grot, ankle, toe, floor):
-    """Pitch the foot up where its toe (joint or tip) would go below the floor (a height, or one per
-    frame); pos/grot the world pose of rot."""
+def _toe_low(skel, pos, grot, toe):
+    """-> (height (T,) of the lower of the toe joint and its tip, tip (T, 3) or 0.0 without one)."""
     name = skel.names[toe]
     tip = pos[:, toe] + (quat.rotate(grot[:, toe], np.broadcast_to(skel.tips[name], pos[:, toe].shape))
                          if name in skel.tips else 0.0)
-    low = np.minimum(pos[:, toe, 1], tip[:, 1] if np.ndim(tip) else pos[:, toe, 1])
+    return np.minimum(pos[:, toe, 1], tip[:, 1] if np.ndim(tip) else pos[:, toe, 1]), tip
+
+
+def _lift_toes(skel, rot, pos, grot, ankle, toe, floor):
+    """Pitch the foot up where its toe (joint or tip) would go below the floor (a height, or one per
+    frame); pos/grot the world pose of rot."""
+    low, tip = _toe_low(skel, pos, grot, toe)
     floor = np.broadcast_to(np.asarray(floor, np.float64), low.shape)
     bad = low < floor - 1e-4
     if not np.any(bad):
