@@ -276,6 +276,27 @@ def test_foot_lock_keeps_the_ball_of_a_pivoting_foot_in_place():
     np.testing.assert_allclose(quat.rotate(g[:, i["LeftFoot"]], fwd), quat.rotate(rot[:, i["LeftFoot"]], fwd), atol=1e-6)
 
 
+def test_foot_lock_plants_a_hovering_contact_on_the_floor():
+    """A contact whose foot hovers 3 cm over the floor (the model's, as the data it learnt from
+    had its floor 2 cm under the balls) comes down: its lowest point touches the floor."""
+    T = 20
+    skel, rot, root = standing(T)
+    i = skel.index
+    x = np.array([1.0, 0.0, 0.0])
+    for j, deg in (("LeftUpLeg", -20.0), ("LeftLeg", 40.0), ("LeftFoot", -20.0)):   # knee bent, foot flat
+        rot[:, i[j]] = quat.from_axis_angle(x, np.radians(deg))
+
+    def left_lowest(r):
+        p, g = fk(skel, r, root)
+        tip = p[:, i["LeftToe"]] + quat.rotate(g[:, i["LeftToe"]], np.broadcast_to(skel.tips["LeftToe"], (T, 3)))
+        return np.minimum.reduce([p[:, i["LeftFoot"], 1], p[:, i["LeftToe"], 1], tip[:, 1]])
+    root[:, 1] += 0.03 - left_lowest(rot).min()
+    contacts = np.zeros((T, 2))
+    contacts[5:15, 0] = 1.0
+    np.testing.assert_allclose(left_lowest(rot), 0.03, atol=1e-9)
+    assert np.abs(left_lowest(footlock.lock_feet(skel, rot, root, contacts))[5:15]).max() < 1e-3
+
+
 def test_foot_lock_keeps_toe_and_tip_over_the_floor():
     """A planted foot pitched steeply down, its toes bent back up: ball and tip both start under the
     floor. Lifting only the lower one (the tip) left the ball under (1.7 cm in a modern take)."""

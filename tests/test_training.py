@@ -125,6 +125,12 @@ def test_build_dataset_lists_skips_and_splits(data_dir):
     salsa = [d for d in seqs if d["name"] == "60_01"][0]
     assert abs(len(salsa["features"]) - 300) <= 1        # 1200 frames at 120 fps -> 30 fps
     assert all(np.all(np.isfinite(d["features"])) for d in seqs)
+    # the floor is where the soles are: the lowest foot point (toe tips included) sits on it
+    from dance_synth_addon.core import features
+    for d in seqs:
+        rot, root, _ = features.decode(skel, np.asarray(d["features"], np.float64))
+        low = D.lowest_foot_point(skel, *fk(skel, rot, root))
+        assert abs(np.percentile(low, 10)) < 0.005, d["name"]
 
 
 @pytest.mark.parametrize("content,msg", [

@@ -22,7 +22,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from dance_synth_addon.core import bvh, features, melody, quat  # noqa: E402
 from dance_synth_addon.core.errors import BVHError, DataError  # noqa: E402
-from dance_synth_addon.core.skeleton import JOINT_NAMES, Skeleton, solve_rotations, fk  # noqa: E402
+from dance_synth_addon.core.skeleton import JOINT_NAMES, Skeleton, solve_rotations, fk, tip_positions  # noqa: E402
 
 DATA_DIR = os.environ.get("DANCE_DATA", os.path.join(ROOT, "..", "shared", "data"))
 CACHE_DIR = os.path.join(ROOT, "cache")
@@ -270,9 +270,11 @@ def mean_skeleton(seqs):
     return Skeleton.from_lengths(lengths), per_source
 
 
-def lowest_foot(lm):
-    return np.min(np.stack([lm[k][:, 1] for k in ("LeftFoot", "RightFoot", "LeftToe", "RightToe",
-                                                  "LeftToeTip", "RightToeTip")], -1), axis=-1)
+def lowest_foot_point(skel, pos, grot):
+    """(T,) the lowest of both feet's ankle, ball (toe joint) and toe tip, from FK's (pos, grot)."""
+    tips = tip_positions(skel, pos, grot)
+    ys = [pos[:, skel.index[side + n], 1] for side in ("Left", "Right") for n in ("Foot", "Toe")]
+    return np.min(np.stack(ys + [tips[side + "Toe"][:, 1] for side in ("Left", "Right")], -1), axis=-1)
 
 
 def floor_estimate(lows, fps, window_s=4.0):
@@ -295,9 +297,11 @@ def to_skeleton(seq, skel, fps):
     rot, root = solve_rotations(skel, lm)
     root = root * scale
     root[:, [0, 2]] -= root[0, [0, 2]]
-    pos, _ = fk(skel, rot, root)
-    lows = np.min(pos[:, skel.idx(("LeftFoot", "RightFoot", "LeftToe", "RightToe")), 1], axis=-1)
-    root[:, 1] -= floor_estimate(lows, fps) - 0.02
+    pos, grot = fk(skel, rot, root)
+    # the floor under the soles: the lowest of ankles, balls and toe tips (the balls sit 2 cm over
+    # the tips; a floor 2 cm under the balls left planted feet 1.5-2.5 cm over it)
+    lows = lowest_foot_point(skel, pos, grot)
+    root[:, 1] -= floor_estimate(lows, fps)
     pos, _ = fk(skel, rot, root)
     # FK check against the (scaled, floored) input: directions are exact, lengths are the mean body's.
     lm_scaled = {k: v * scale for k, v in lm.items()}

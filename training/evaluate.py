@@ -200,9 +200,7 @@ def skating(skel, pos, grot, fps):
     return float((v * w).mean())
 
 
-def lowest_foot(skel, pos, grot):
-    """(T,) the lowest of both feet's ankle, toe and toe tip per frame (floor at y = 0)."""
-    return foot_points(skel, pos, grot)[..., 1].min(axis=(1, 2))
+lowest_foot = data_mod.lowest_foot_point     # (T,) per frame; the data's floor is where it sits
 
 
 def travel(pos, fps):

@@ -85,13 +85,15 @@ def _ramps(T, segments):
     return out
 
 
-def _pinned_goal(ankle, segments):
+def _pinned_goal(ankle, segments, plant=None):
     """Path (T, 3) of the pinned point (ball of the foot, or ankle) -> (goal (T, 3), weight (T,)):
     where it should be, and how pinned it is (the largest of the segments' ramps). On its pin (its
     mean position over the contact) during a contact,
     and eased between its own path and the pins around it: where the ease-out of one contact meets
     the ease-in of the next, both pull by their weights (normalised when they sum over 1), so the
-    goal never jumps from one pin to the other in a frame."""
+    goal never jumps from one pin to the other in a frame. plant (T,): the point's height with the
+    foot's lowest point on the floor (in its pose of that frame); a pin over the highest of those in
+    its contact comes down to it, so a planted foot touches the floor instead of hovering."""
     T = len(ankle)
     pull = np.zeros_like(ankle)
     wsum = np.zeros(T)
@@ -100,6 +102,8 @@ def _pinned_goal(ankle, segments):
     goal = ankle.copy()
     for (s, e), w in zip(segments, _ramps(T, segments)):
         p = ankle[s:e].mean(axis=0)
+        if plant is not None:
+            p[1] = min(p[1], plant[s:e].max())
         pull += w[:, None] * (p - ankle)
         wsum += w
         np.maximum(weight, w, out=weight)
@@ -128,12 +132,14 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
         ankle_min = floor + (rest[ankle, 1] - low)  # ankle height when the foot is flat
         # pin the ball of the foot (the toe joint), the ankle following the foot's own turn: a
         # foot that pivots or lifts its heel keeps its ball in place (pinning the ankle swung the
-        # toes round it: salsa skating 0.018-0.045 m/s -> 0.008-0.019, the real dances' 0.006-0.013)
+        # toes round it: salsa skating 0.018-0.045 m/s -> 0.008-0.019); a pin hovering over the
+        # floor comes down onto it (plant)
         segs = contact_segments(contacts[:, ci])
         if toe is None:
-            goal, weight = _pinned_goal(pos[:, ankle], segs)
+            goal, weight = _pinned_goal(pos[:, ankle], segs, np.full(T, ankle_min))
         else:
-            ball, weight = _pinned_goal(pos[:, toe], segs)
+            lowest = np.minimum(_toe_low(skel, pos, grot, toe)[0], pos[:, ankle, 1])
+            ball, weight = _pinned_goal(pos[:, toe], segs, floor + pos[:, toe, 1] - lowest)
             goal = ball + (pos[:, ankle] - pos[:, toe])
         goal[:, 1] = np.maximum(goal[:, 1], ankle_min)
         need = np.linalg.norm(goal - pos[:, ankle], axis=-1) > 1e-5
