@@ -43,7 +43,8 @@ def build(kind):
 
 def measure(arm, rig, act):
     """Mean distance of target hands/feet from the source's scaled trajectory (fraction of leg),
-    lowest target foot point above the floor, mean ankle speed during contacts."""
+    lowest target foot point above the floor, mean speed of the balls of the feet (toe heads; the
+    ankles without toe bones) during contacts, which the clean-up pins."""
     from dance_synth_addon import bake
     info = json.loads(act["dance_synth_retarget"])
     mp, s = info["map"], info["scale"]
@@ -75,7 +76,7 @@ def measure(arm, rig, act):
         arm_ratio[side] = chain(bl, [mp[n] for n in names]) * rig.matrix_world.to_scale()[0] / (
             chain(sb, names) * arm.matrix_world.to_scale()[0])
     rel = {j: ([], []) for j in ("LeftHand", "RightHand")}
-    low, ankles = [], []
+    low, balls = [], []
     for f in range(len(contacts)):
         ctx.scene.frame_set(start + f)
         for j in ("LeftHand", "RightHand", "LeftFoot", "RightFoot"):
@@ -92,12 +93,13 @@ def measure(arm, rig, act):
             rel[j][0].append(arm_ratio[j[:-4]] * src)
             rel[j][1].append(tgt)
         feet = [np.array(rig.matrix_world @ rig.pose.bones[mp[n]].head) for n in ("LeftFoot", "RightFoot")]
-        ankles.append(feet)
+        balls.append([np.array(rig.matrix_world @ rig.pose.bones[mp[side + "Toe"]].head) if side + "Toe" in mp else f
+                      for side, f in zip(("Left", "Right"), feet)])
         toes = [np.array(rig.matrix_world @ rig.pose.bones[mp[n]].tail) for n in ("LeftToe", "RightToe") if n in mp]
         low.append(min(p[2] for p in feet + toes))
-    ankles = np.array(ankles)                       # (T, 2, 3)
+    balls = np.array(balls)                         # (T, 2, 3)
     fps = bake.scene_fps(ctx.scene)
-    v = np.linalg.norm(np.diff(ankles[:, :, :2], axis=0), axis=-1) * fps
+    v = np.linalg.norm(np.diff(balls[:, :, :2], axis=0), axis=-1) * fps
     c = contacts[1:] > 0.5
     def err(joints, centred):
         e = []
@@ -133,7 +135,7 @@ def test_retarget_follows_the_dance(dance, kind):
           f"hands from shoulders with arm-length scaling {m_raw['arms']:.3f} "
           f"(absolute, with the proportion offset: feet {m_raw['feet_abs']:.3f}, hands {m_raw['hands_abs']:.3f}); "
           f"lowest foot point above floor {m_raw['lowest'] * 100:+.1f} cm -> {m_clean['lowest'] * 100:+.1f} cm "
-          f"with clean-up; ankle speed in contact {m_raw['contact_speed']:.3f} -> {m_clean['contact_speed']:.3f} m/s")
+          f"with clean-up; ball speed in contact {m_raw['contact_speed']:.3f} -> {m_clean['contact_speed']:.3f} m/s")
     assert set(bpy.data.actions) - before_actions == {raw, clean}   # new actions, nothing replaced
     if kind == "rigify":   # the generated rig's deform bones must move too, not just its controls
         assert preset == "rigify"
@@ -151,7 +153,7 @@ def test_retarget_follows_the_dance(dance, kind):
     # the transfer itself is judged on the hand's path from its shoulder, scaled by arm length
     assert m_raw["arms"] < 0.05
     assert m_clean["lowest"] > -0.01                       # no sinking through the floor
-    assert m_clean["contact_speed"] < m_raw["contact_speed"]
+    assert m_clean["contact_speed"] < 0.1 * m_raw["contact_speed"]   # pinned balls: 0.05-0.06x measured
 
 
 def test_rest_pose_aware_t_and_a_pose_agree(dance):
