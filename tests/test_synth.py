@@ -297,15 +297,19 @@ def test_foot_lock_plants_a_hovering_contact_on_the_floor():
     assert np.abs(left_lowest(footlock.lock_feet(skel, rot, root, contacts))[5:15]).max() < 1e-3
 
 
-def test_foot_lock_keeps_toe_and_tip_over_the_floor():
-    """A planted foot pitched steeply down, its toes bent back up: ball and tip both start under the
-    floor. Lifting only the lower one (the tip) left the ball under (1.7 cm in a modern take)."""
+@pytest.mark.parametrize("planted", [True, False])
+def test_foot_lock_keeps_toe_and_tip_over_the_floor(planted):
+    """A foot pitched steeply down, its toes bent back up: ball and tip both start under the floor.
+    Lifting only the lower one (the tip) left the ball under (1.7 cm in a modern take); a foot with
+    no contact in the whole take was skipped (4.7 cm under in a cha-cha take)."""
     T = 10
     skel, rot, root = standing(T)
     i = skel.index
     rot[:, i["LeftFoot"]] = quat.from_axis_angle(np.array([1.0, 0.0, 0.0]), np.radians(70.0))
     rot[:, i["LeftToe"]] = quat.from_axis_angle(np.array([1.0, 0.0, 0.0]), np.radians(-60.0))
-    contacts = np.ones((T, 2))
+    contacts = np.full((T, 2), 1.0 if planted else 0.0)
+    if not planted:             # ankles over the floor, nothing to pin: only the toes are under
+        root[:, 1] = skel.rest_hips_height() + 0.02
 
     def lowest(r):
         p, g = fk(skel, r, root)
@@ -315,7 +319,7 @@ def test_foot_lock_keeps_toe_and_tip_over_the_floor():
     before = lowest(rot)
     after = lowest(footlock.lock_feet(skel, rot, root, contacts))
     print(f"ball, tip height: {before} -> {after}")
-    assert min(before) < -0.02 and min(after) > -1e-3
+    assert min(before) < -0.02 and min(after) > (-1e-3 if planted else footlock.SWING_CLEARANCE - 1e-3)
 
 
 def test_stroke_to_keys_and_merge():

@@ -143,21 +143,9 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
             goal = ball + (pos[:, ankle] - pos[:, toe])
         goal[:, 1] = np.maximum(goal[:, 1], ankle_min)
         need = np.linalg.norm(goal - pos[:, ankle], axis=-1) > 1e-5
-        if not np.any(need):
-            continue
-        ankle_world = grot[:, ankle].copy()
-        if hinges is not None:
-            hinge = hinges[ci]
-        else:  # the dance skeleton's knees bend about -X of the knee frame
-            hinge = quat.rotate(grot[:, knee], np.broadcast_to([-1.0, 0.0, 0.0], (T, 3)))
-        a_lr, b_lr = two_bone_ik(pos[:, hip], pos[:, knee], pos[:, ankle], goal,
-                                 grot[:, hip], grot[:, knee], rot[:, hip], rot[:, knee], hinge)
-        rot[need, hip] = a_lr[need]
-        rot[need, knee] = b_lr[need]
-        # keep the foot's world orientation so the toes stay where they were
-        fk_update(skel, rot, pos, grot, hip)
-        rot[need, ankle] = quat.mul(quat.inv(grot[need, skel.parents[ankle]]), ankle_world[need])
-        fk_update(skel, rot, pos, grot, hip)
+        if np.any(need):    # IK where pinned or under the floor; the toe lift below runs anyway
+            _reach(skel, rot, pos, grot, (hip, knee, ankle), goal, need,
+                   hinges[ci] if hinges is not None else None)
         if toe is not None:
             # a foot off the floor keeps its toes SWING_CLEARANCE up (eased to 0 around contacts):
             # measured, swing feet brushing the floor made most of the sliding (4-16x the real dances')
@@ -169,6 +157,23 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
                 rot = lifted
                 fk_update(skel, rot, pos, grot, hip)
     return quat.continuity(rot, axis=0)
+
+
+def _reach(skel, rot, pos, grot, leg, goal, need, hinge=None):
+    """Two-bone IK of leg (hip, knee, ankle) onto goal where `need`, the foot keeping its world
+    orientation (so the toes stay where they were); rot, pos, grot updated in place."""
+    hip, knee, ankle = leg
+    T = rot.shape[0]
+    ankle_world = grot[:, ankle].copy()
+    if hinge is None:   # the dance skeleton's knees bend about -X of the knee frame
+        hinge = quat.rotate(grot[:, knee], np.broadcast_to([-1.0, 0.0, 0.0], (T, 3)))
+    a_lr, b_lr = two_bone_ik(pos[:, hip], pos[:, knee], pos[:, ankle], goal,
+                             grot[:, hip], grot[:, knee], rot[:, hip], rot[:, knee], hinge)
+    rot[need, hip] = a_lr[need]
+    rot[need, knee] = b_lr[need]
+    fk_update(skel, rot, pos, grot, hip)
+    rot[need, ankle] = quat.mul(quat.inv(grot[need, skel.parents[ankle]]), ankle_world[need])
+    fk_update(skel, rot, pos, grot, hip)
 
 
 def _toe_low(skel, pos, grot, toe):
