@@ -1,7 +1,8 @@
 """Quality per style, each against its own validation dances (never pooled), in random and music
 mode: FID_k (AIST++ kinetic features of 5 s windows, hop 1 s, against the style's training dances)
 as a ratio to the validation dances' own FID_k (x1 = as real as unseen real dances), foot skating
-as a ratio to the validation dances', the seam (fastest joint in the first 1.5 s over the take's
+and the supporting foot's slide (the lower foot's ball, at any height: the skating measure misses
+a foot held just over its threshold) as ratios to the validation dances', the seam (fastest joint in the first 1.5 s over the take's
 99th percentile), frames with a foot more than 1 cm below the floor, and travel (farthest from
 the start within 30 s) beside the real dances', and jitter (the share of joint-velocity power at
 7-15 Hz, core.dejitter) as a ratio to the validation dances'. Mean and spread over seeds.
@@ -52,6 +53,7 @@ def main():
         val_pg = [E.decode_fk(dskel, d["features"]) for d in val]
         unit = E.frechet(np.array([k for p, _ in val_pg for k in E.kinetic_windows(p, fps)]), ref)
         real_skate = np.mean([skating(dskel, p, g, fps) for p, g in val_pg])
+        real_slide = np.mean([E.support_slide(dskel, p, g, fps) for p, g in val_pg])
         real_travel = [travel(p, fps) for p, _ in val_pg]
         real_below = np.mean(np.concatenate([lowest_foot(dskel, p, g) < -BELOW_M for p, g in val_pg]))
         real_jitter = np.median([dejitter.jitter_share(p, fps) for p, _ in val_pg])
@@ -74,6 +76,7 @@ def main():
                 k = np.array(E.kinetic_windows(pos[model.seed_frames:], fps))
                 per_seed.append({"fid_k": E.frechet(k, ref) / unit,
                                  "skate": skating(skel, pos, grot, fps) / real_skate,
+                                 "slide": E.support_slide(skel, pos, grot, fps) / real_slide,
                                  "seam": E.seam_ratio(pos, fps, SEAM_S),
                                  "below": float(np.mean(lowest_foot(skel, pos, grot) < -BELOW_M)),
                                  "travel": travel(pos, fps),
@@ -99,18 +102,18 @@ def ms(vals, fmt="{:.2f}"):
 
 
 def table(rows, args):
-    out = ["| style | mode | FID_k (x real) per seed | foot skating (x real) | seam (x p99; median / max) | "
-           "foot > 1 cm below floor | travel in 30 s, m (real) | 7-15 Hz jitter (x real) |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = ["| style | mode | FID_k (x real) per seed | foot skating (x real) | support foot slide (x real) | "
+           "seam (x p99; median / max) | foot > 1 cm below floor | travel in 30 s, m (real) | 7-15 Hz jitter (x real) |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for style, res in rows:
         if res is None:
-            out.append(f"| {style} | - | no validation dances | | | | | |")
+            out.append(f"| {style} | - | no validation dances | | | | | | |")
             continue
         for mode in ("random", "music"):
             r = res[mode]
             seams = [x["seam"] for x in r]
             fids = ", ".join(f"{x['fid_k']:.1f}" for x in r)
-            out.append(f"| {style} | {mode} | {fids} | {ms([x['skate'] for x in r])} | "
+            out.append(f"| {style} | {mode} | {fids} | {ms([x['skate'] for x in r])} | {ms([x['slide'] for x in r])} | "
                        f"{np.median(seams):.2f} / {np.max(seams):.2f} | {ms([100 * x['below'] for x in r], '{:.1f}')} % "
                        f"(real {100 * res['real_below']:.1f} %) | {ms([x['travel'] for x in r], '{:.1f}')} "
                        f"({', '.join(f'{t:.1f}' for t in res['real_travel'])}) | {ms([x['jitter'] for x in r])} |")

@@ -200,6 +200,16 @@ def skating(skel, pos, grot, fps):
     return float((v * w).mean())
 
 
+def support_slide(skel, pos, grot, fps):
+    """Mean horizontal speed (m/s) of the supporting foot's ball: per frame the foot whose lowest
+    point is lower, whatever its height. Unlike skating() it also counts a foot that should be
+    planted but hovers over SKATE_H (the foot lock keeps swinging toes 2.5 cm up)."""
+    p = foot_points(skel, pos, grot)                     # (T, 2, 3, 3): ankle, ball, tip per foot
+    v = np.linalg.norm(np.diff(p[:, :, 1, [0, 2]], axis=0), axis=-1) * fps     # (T-1, 2)
+    low = p[1:, ..., 1].min(axis=2)                      # (T-1, 2)
+    return float(np.take_along_axis(v, np.argmin(low, axis=1)[:, None], axis=1).mean())
+
+
 lowest_foot = data_mod.lowest_foot_point     # (T,) per frame; the data's floor is where it sits
 
 
