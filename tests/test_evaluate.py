@@ -59,6 +59,25 @@ def test_pfc_and_foot_skating():
     assert E.foot_skating(skel, slide, fps) == pytest.approx(0.3, rel=1e-6)
 
 
+def test_support_slide_counts_a_gliding_foot_at_any_height():
+    """Rest pose gliding at 0.3 m/s: on the floor both measures see it; 5 cm up only the support
+    foot's slide does (skating stops at 2.5 cm); standing still, neither."""
+    from dance_synth_addon.core import quat
+    from dance_synth_addon.core.skeleton import fk
+    fps, T = 30.0, 60
+    skel = Skeleton.default()
+    rot = quat.identity((T, len(skel.names)))
+    for lift, skate in ((0.0, True), (0.05, False)):
+        root = np.zeros((T, 3))
+        root[:, 1] = skel.rest_hips_height() + lift
+        pos, grot = fk(skel, rot, root)
+        assert E.support_slide(skel, pos, grot, fps) == 0.0
+        root[:, 2] = np.arange(T) * (0.3 / fps)
+        pos, grot = fk(skel, rot, root)
+        assert E.support_slide(skel, pos, grot, fps) == pytest.approx(0.3, rel=1e-6)
+        assert (E.skating(skel, pos, grot, fps) > 0.1) == skate
+
+
 def test_mean_pairwise_groups():
     x = np.array([[0.0], [1.0], [10.0], [12.0]])
     g = [0, 0, 1, 1]
