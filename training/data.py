@@ -270,11 +270,17 @@ def mean_skeleton(seqs):
     return Skeleton.from_lengths(lengths), per_source
 
 
-def lowest_foot_point(skel, pos, grot):
-    """(T,) the lowest of both feet's ankle, ball (toe joint) and toe tip, from FK's (pos, grot)."""
+def foot_points(skel, pos, grot):
+    """(T, 2, 3, 3) from FK's (pos, grot): per foot (left, right) its ankle, ball (toe joint) and
+    toe tip (the toe's end site)."""
     tips = tip_positions(skel, pos, grot)
-    ys = [pos[:, skel.index[side + n], 1] for side in ("Left", "Right") for n in ("Foot", "Toe")]
-    return np.min(np.stack(ys + [tips[side + "Toe"][:, 1] for side in ("Left", "Right")], -1), axis=-1)
+    return np.stack([np.stack([pos[:, skel.index[side + "Foot"]], pos[:, skel.index[side + "Toe"]], tips[side + "Toe"]],
+                              axis=1) for side in ("Left", "Right")], axis=1)
+
+
+def lowest_foot_point(skel, pos, grot):
+    """(T,) the lowest of both feet's ankle, ball and toe tip (foot_points)."""
+    return foot_points(skel, pos, grot)[..., 1].min(axis=(1, 2))
 
 
 def floor_estimate(lows, fps, window_s=4.0):

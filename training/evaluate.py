@@ -39,7 +39,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from training import data as data_mod  # noqa: E402
 from training.kinematics import FOOT_JOINTS  # noqa: E402
-from dance_synth_addon.core import features, melody, quat, stage, synth  # noqa: E402
+from dance_synth_addon.core import features, melody, stage, synth  # noqa: E402
 from dance_synth_addon.core.beatsync import motion_beats  # noqa: E402,F401 - Bailando's motion beats, one implementation
 from dance_synth_addon.core.skeleton import fk, FEET, MELODY_JOINTS  # noqa: E402
 
@@ -180,14 +180,7 @@ SKATE_H = 0.025             # foot skating counts a foot point lower than this (
 TRAVEL_S = 30.0             # travel: the farthest from the start within this stretch
 
 
-def foot_points(skel, pos, grot):
-    """(T, 2, 3, 3): per foot its ankle, toe and toe tip (the toe's end site, through its rotation)."""
-    out = []
-    for toe, foot in (("LeftToe", "LeftFoot"), ("RightToe", "RightFoot")):
-        j, f = skel.index[toe], skel.index[foot]
-        tip = pos[:, j] + quat.rotate(grot[:, j], np.broadcast_to(skel.tips[toe], pos[:, j].shape))
-        out.append(np.stack([pos[:, f], pos[:, j], tip], axis=1))
-    return np.stack(out, axis=1)
+foot_points = data_mod.foot_points      # (T, 2, 3, 3): ankle, ball, tip per foot; one implementation
 
 
 def skating(skel, pos, grot, fps):
