@@ -35,8 +35,9 @@ def main():
     ap.add_argument("--seeds", type=int, default=8)       # 4 hid seams of 2.7-6.7x that 8 show
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "RESULTS_styles.md"))
+    ap.add_argument("--weights", help="a weights file to judge instead of the bundled one")
     args = ap.parse_args()
-    model = synth.load_model()
+    model = synth.load_model(args.weights)
     fps, skel = model.fps, model.skel
     dskel, seqs, _ = data_mod.load_dataset(fps, log=lambda *_: None)
     songs = {}

@@ -227,3 +227,15 @@ def test_beat_sync_setting_is_checked(tmp_path, tiny_weights_path, capsys):
     code = cli.main(["generate", "--style", "waltz", "--seconds", "2", "--weights", tiny_weights_path,
                      "--beat-sync", "2", "--tempo", "120", "--out", str(tmp_path / "t.bvh")])
     assert code == 2 and "beat-sync" in capsys.readouterr().err
+
+
+def test_phase_channels_turn_once_per_beat_and_are_off_without_beats():
+    from dance_synth_addon.core.beatsync import phase_channels
+    fps = 30.0
+    ph = phase_channels([1.0, 2.0, 2.5], 120, fps)        # beats at frames 30, 60, 75
+    assert np.allclose(ph[[30, 60, 75]], [[0, 1]] * 3, atol=1e-6)
+    assert np.allclose(ph[45], [0, -1], atol=1e-6)         # halfway between 1 s and 2 s
+    assert np.allclose(ph[0], [0, 1], atol=1e-6)           # 1 s before the first beat: one interval back
+    assert np.allclose(ph[90], [0, 1], atol=1e-6)          # 0.5 s after the last: the last interval on
+    assert np.allclose(np.hypot(ph[:, 0], ph[:, 1]), 1.0)
+    assert not phase_channels([1.0], 50, fps).any() and phase_channels([1.0], 50, fps).shape == (50, 2)

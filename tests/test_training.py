@@ -345,7 +345,7 @@ def test_torch_foot_positions_and_pfc_match_numpy_decode_fk_and_evaluate():
 
 
 
-def test_calibrate_writes_stage_radii_and_jitter_shares_the_runtime_reads(tmp_path, data_dir):
+def test_calibrate_writes_stage_radii_jitter_shares_and_steps_the_runtime_reads(tmp_path, data_dir):
     from conftest import tiny_weights
     from training import calibrate
     path = tiny_weights(str(tmp_path / "w.npz"))
@@ -355,6 +355,7 @@ def test_calibrate_writes_stage_radii_and_jitter_shares_the_runtime_reads(tmp_pa
     model = synth.Model(path)
     assert model.stage_radius == radii and all(0.1 <= r <= 100 for r in radii.values())
     assert model.jitter_share == shares and all(0.0 <= v <= 1.0 for v in shares.values())
+    assert set(model.step_interval) == {"waltz", "salsa"} and all(0.3 < v < 2.0 for v in model.step_interval.values())
     m = synth.generate("salsa", 5.0, seed=1, model=model)[0]
     assert np.isfinite(m.root_pos).all() and "jitter_sigma" in m.info
     # seed clips re-chosen from the training windows: 8 per style, real frames of the data
@@ -384,3 +385,52 @@ def test_resample_folds_no_marker_noise_into_the_model_band():
     assert D.resample(lm, 30.0, 30.0) is lm
     up = D.resample({"Hips": out}, 30.0, 60.0)["Hips"]
     np.testing.assert_allclose(up[::2], out[:len(up[::2])], atol=1e-12)
+
+
+def test_beat_phase_input_grows_a_checkpoint_exactly_and_reaches_the_runtime(tmp_path, data_dir):
+    """--beat-phase on a run without it: the new control inputs start at zero weight (the model is
+    unchanged until it trains), training goes on, and the exported weights list and take the phase."""
+    import torch
+    from training import export, train
+    from training.config import Config
+    from training.model import TCLSTM
+    from dance_synth_addon.core import beatsync, sampling
+    run = str(tmp_path / "run")
+    train.main(["--preset", "tiny", "--run-dir", run, "--data-dir", data_dir, "--epochs", "2"])
+    ck = torch.load(os.path.join(run, "last.pt"), map_location="cpu", weights_only=False)
+    cfg = Config.from_dict(dict(ck["config"], beat_phase=True))
+    old, new = TCLSTM(Config.from_dict(ck["config"]), ck["feature_dim"], 6), TCLSTM(cfg, ck["feature_dim"], 6)
+    old.load_state_dict(ck["model"])
+    train.restore(ck, new, torch.optim.RMSprop(new.parameters(), lr=1e-3))
+    x = torch.randn(2, 20, ck["feature_dim"])
+    c = torch.randn(2, 20, old.cond_dim)
+    ph = torch.randn(2, 20, 2)
+    with torch.no_grad():
+        assert torch.equal(old(x, c)[0], new(x, torch.cat([c, ph], -1))[0])
+    hist = train.main(["--preset", "tiny", "--run-dir", run, "--data-dir", data_dir, "--epochs", "3", "--beat-phase",
+                       "--phase-warmup", "1"])
+    assert len(hist) == 3 and np.isfinite(hist[-1]["val_nll"])
+    grown = torch.load(os.path.join(run, "last.pt"), map_location="cpu", weights_only=False)
+    assert grown["config"]["beat_phase"] and float(grown["model"]["blocks.0.cond.weight"][:, -2:].abs().max()) > 0
+    # the warm-up epoch trained the new inputs alone: everything else is as the checkpoint left it
+    for k, v in ck["model"].items():
+        w = grown["model"][k]
+        assert torch.equal(w[:, :v.shape[1]] if k.endswith("cond.weight") else w, v), k
+    out = str(tmp_path / "w.npz")
+    export.export(os.path.join(run, "last.pt"), out, data_dir, log=lambda *_: None)
+    model = synth.Model(out)
+    assert model.beat_phase and model.meta["control_channels"][-2:] == ["beat_sin", "beat_cos"]
+    T = 90
+    target = np.full(T, float(model.melody_stats["salsa"]["mean"]))
+    runs = []
+    for phase in (None, beatsync.phase_channels(np.arange(0, 3, 0.5), T, model.fps)):
+        X = np.zeros((1, T, model.D), np.float32)
+        X[0, :model.seed_frames] = (model.seed_clips("salsa")[0] - model.mean) / model.std
+        sampling.run(sampling.sample_frames(model, "salsa", X, [target], [np.random.default_rng(0)],
+                                            sampling.Settings(), phases=None if phase is None else [phase]))
+        runs.append(X)
+    assert np.array_equal(runs[0][0, :model.seed_frames], runs[1][0, :model.seed_frames])
+    assert not np.allclose(runs[0], runs[1])
+    m = synth.generate("salsa", 3.0, seed=1, model=model, melody=np.linspace(0, 1, 90), melody_source="music",
+                       beats=np.arange(0.2, 3.0, 0.5), beat_sync=1.0)[0]
+    assert np.all(np.isfinite(m.local_rot))

@@ -38,6 +38,11 @@ def rewrite(src, dst, edit_meta=None, edit_tensors=None):
     (lambda m: m["melody_stats"]["waltz"].update(quantiles=list(np.linspace(5, 1, 21))), None, "non-decreasing"),
     (lambda m: m["melody_stats"]["waltz"].update(quantiles=[float("nan")] * 21), None, "finite"),
     (lambda m: m["melody_stats"]["waltz"].update(quantiles="fast"), None, "malformed meta"),
+    (lambda m: m.update(control_channels=["trend_1", "beat_sin"]), None, "control channels .* not the ones"),
+    (lambda m: m["config"].update(beat_phase="yes"), None, "beat_phase must be true or false"),
+    (lambda m: m["config"].update(beat_phase=True), None, "cond.weight' has shape"),
+    (lambda m: m.update(sampling={"step_interval": {"waltz": 0.0}}), None, "step_interval must map styles"),
+    (lambda m: m.update(sampling={"step_interval": {"jive": 0.5}}), None, "step_interval must map styles"),
     (lambda m: m["config"].update(res_kernel=3), lambda t: [t.update({k: np.concatenate([v, v[:, :, :1]], 2)})
                                                             for k, v in list(t.items()) if k.endswith("dil.weight")],
      "res_kernel must be .* got 3"),

@@ -2,7 +2,7 @@
 meta: sampling.stage_radius (core/stage.py), how far a take's slow wandering may go, the 90th
 percentile over the style's training dances of how far their slow path (2 s smoothing) gets in
 30 s; sampling.jitter_share (core/dejitter.py), the median over them of the share of joint-velocity
-power at 7-15 Hz; and the seed clips takes start from (tensors seeds, seed_styles): of
+power at 7-15 Hz; sampling.step_interval, their median motion-beat interval (core/beatsync.py); and the seed clips takes start from (tensors seeds, seed_styles): of
 SEED_CANDIDATES windows of the style's training dances, the SEEDS_PER_STYLE this weights file's
 model continues most smoothly (the largest seam, evaluate.seam_ratio, over SCREEN_TAKES random and
 SCREEN_TAKES melody-driven SCREEN_S takes from each), as how a clip hands over depends on the clip
@@ -19,7 +19,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from dance_synth_addon.core import dejitter, features, model as model_mod, skeleton, stage, synth, weights as wmod  # noqa: E402
+from dance_synth_addon.core import beatsync, dejitter, features, model as model_mod, skeleton, stage, synth, weights as wmod  # noqa: E402
 from training import data as data_mod, evaluate  # noqa: E402
 
 STAGE_PERCENTILE = 90
@@ -90,6 +90,20 @@ def jitter_shares(skel, seqs, styles, fps):
     return out
 
 
+def step_intervals(skel, seqs, styles, fps):
+    """{style: s}: the median over the style's training dances of their median motion-beat interval
+    (core.beatsync.motion_beats), the step rate synthesis picks the music's count by before a take
+    exists (weights with the beat-phase input)."""
+    out = {}
+    for style in styles:
+        ds = [d for d in seqs if d["style"] == style and not d["valid"] and not d["mirrored"]]
+        iv = [np.median(np.diff(b)) for d in ds
+              for b in [beatsync.motion_beats(evaluate.decode_fk(skel, d["features"])[0], fps)] if len(b) > 2]
+        if iv:
+            out[style] = float(np.median(iv))
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("weights", nargs="?", default=wmod.DEFAULT_PATH)
@@ -104,14 +118,16 @@ def main(argv=None):
     print("stage radius (m): " + ", ".join(f"{k} {v:.2f}" for k, v in radii.items()))
     shares = jitter_shares(skel, seqs, meta["styles"], meta["fps"])
     print("jitter share (7-15 Hz): " + ", ".join(f"{k} {v:.4f}" for k, v in shares.items()))
-    meta["sampling"] = dict(meta.get("sampling", {}), stage_radius=radii, jitter_share=shares)
+    steps = step_intervals(skel, seqs, meta["styles"], meta["fps"])
+    print("step interval (s): " + ", ".join(f"{k} {v:.2f}" for k, v in steps.items()))
+    meta["sampling"] = dict(meta.get("sampling", {}), stage_radius=radii, jitter_share=shares, step_interval=steps)
     model = model_mod.Model(loaded=(tensors, meta))
     seeds, ids = seed_clips(seqs, meta["styles"], model.seed_frames, np.random.default_rng(0), model,
                             a.seed_candidates, a.screen_seconds)
     print(f"seed clips: {len(seeds)}, per style the smoothest hand-offs of {a.seed_candidates}")
     if not a.dry_run:
         wmod.save(a.weights, dict(tensors, seeds=seeds, seed_styles=ids), meta)
-        print(f"wrote sampling.stage_radius, sampling.jitter_share and the seed clips into {a.weights}")
+        print(f"wrote sampling.stage_radius, jitter_share, step_interval and the seed clips into {a.weights}")
     return radii, shares
 
 

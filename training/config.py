@@ -27,6 +27,9 @@ class Config:
     smooth_weight: float = 0.1
     contact_weight: float = 1.0
     control_p: float = 0.5          # mixed training: control present with p = 0.5
+    beat_phase: bool = False        # a beat-phase control input (2 channels: sin, cos), beyond the paper
+    beat_phase_p: float = 0.5       # share of training windows given their dance's beat phase
+    phase_warmup_until: int = 0     # before this epoch only the beat-phase inputs' weights train (at lr)
     noise_sigma: float = 0.05       # on input and target, in normalised units
     input_dropout: float = 0.4
     grad_clip: float = 1.0

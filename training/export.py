@@ -47,6 +47,7 @@ def build_meta(ck):
         "format_version": wmod.FORMAT_VERSION, "config": cfg, "fps": cfg["fps"], "skeleton": ck["skeleton"],
         "feature_layout": layout(J), "norm_mean": list(map(float, st["mean"])), "norm_std": list(map(float, st["std"])),
         "control_scale": st["control_scale"], "styles": list(cfg["styles"]), "melody_stats": st["melody"],
+        "control_channels": wmod.control_channels(cfg, cfg["styles"]),
         "data_summary": summary,
         "training": {"epochs": ck["epoch"], "wall_minutes": ck.get("wall_seconds", 0) / 60.0,
                      "final_train_nll": hist[-1]["train_nll"] if hist else None,

@@ -190,11 +190,13 @@ def main(argv=None):
         log(f"wrote {a.export} (iteration {it})")
         return
     stats = train_mod.stats_of_weights(meta)
-    _, seqs, _ = data_mod.load_dataset(cfg.fps, log=lambda *_: None)
+    dskel, seqs, _ = data_mod.load_dataset(cfg.fps, log=lambda *_: None)
     seqs = [d for d in seqs if d["style"] in cfg.styles]
     if a.limit_seqs:
         seqs = [d for d in seqs if not d["valid"]][:a.limit_seqs] + [d for d in seqs if d["valid"]][:2]
     train_mod.prepare(seqs, cfg, stats)
+    if cfg.beat_phase:
+        train_mod.add_beat_phase(seqs, dskel, cfg.fps)
     train = [d for d in seqs if not d["valid"]]
     # own-take windows per style: (sequence index, start), half-overlapping, training split only
     cands = {st: [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == st

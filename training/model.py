@@ -49,7 +49,7 @@ class TCLSTM(nn.Module):
         self.cfg = cfg
         self.feat_dim = feat_dim
         self.cont_dim = feat_dim - 2
-        self.cond_dim = cfg.control_points + 1 + n_styles
+        self.cond_dim = cfg.control_points + 1 + n_styles + (2 if cfg.beat_phase else 0)
         ch = cfg.channels
         self.in1 = CausalConv(feat_dim, ch, cfg.input_kernel)
         self.in2 = CausalConv(ch, ch, cfg.input_kernel)

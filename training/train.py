@@ -24,7 +24,7 @@ sys.path.insert(0, ROOT)
 from training import config as config_mod  # noqa: E402
 from training import data as data_mod  # noqa: E402
 from training.model import TCLSTM, losses  # noqa: E402
-from dance_synth_addon.core import melody  # noqa: E402
+from dance_synth_addon.core import beatsync, melody, skeleton as skel_mod  # noqa: E402
 
 
 def prepare(seqs, cfg, stats=None):
@@ -46,6 +46,16 @@ def prepare(seqs, cfg, stats=None):
     return stats
 
 
+def add_beat_phase(seqs, skel, fps):
+    """d["phase"] (T, 2): the beat phase of each dance from its own motion beats (the local minima
+    of its joint speed, core.beatsync.motion_beats), the input the model learns to step on."""
+    from dance_synth_addon.core import features
+    for d in seqs:
+        rot, root, _ = features.decode(skel, d["features"].astype(np.float64))
+        pos = skel_mod.fk(skel, rot, root)[0]
+        d["phase"] = beatsync.phase_channels(beatsync.motion_beats(pos, fps), len(d["features"]), fps)
+
+
 def stats_of_weights(meta):
     """The statistics (prepare's dict) a weights file was trained with, from its meta."""
     return {"mean": meta["norm_mean"], "std": meta["norm_std"], "control_scale": meta["control_scale"],
@@ -53,11 +63,31 @@ def stats_of_weights(meta):
 
 
 def restore(resume, model, opt):
-    """Load a checkpoint dict (or None) into model and optimizer -> (history, epochs done)."""
+    """Load a checkpoint dict (or None) into model and optimizer -> (history, epochs done). A
+    checkpoint with fewer control inputs than the model (the beat phase added) gets zero weights
+    for the new inputs, and zero optimizer state for them, so the run goes on where it was."""
     if not resume:
         return [], 0
-    model.load_state_dict(resume["model"])
-    opt.load_state_dict(resume["optimizer"])
+    state, own = dict(resume["model"]), model.state_dict()
+    grown = {}
+    for k, v in state.items():
+        if k.endswith("cond.weight") and v.shape[1] < own[k].shape[1]:
+            grown[k] = v.shape[1]
+            state[k] = torch.cat([v, torch.zeros(v.shape[0], own[k].shape[1] - v.shape[1], *v.shape[2:])], 1)
+    model.load_state_dict(state)
+    ostate = resume["optimizer"]
+    if grown:
+        names = list(own)
+        ostate = {"param_groups": ostate["param_groups"], "state": dict(ostate["state"])}
+        for i, st in ostate["state"].items():
+            k = names[i]
+            if k in grown:
+                st = dict(st)
+                for key, v in st.items():
+                    if torch.is_tensor(v) and v.dim() == 3:
+                        st[key] = torch.cat([v, torch.zeros(v.shape[0], own[k].shape[1] - v.shape[1], *v.shape[2:])], 1)
+                ostate["state"][i] = st
+    opt.load_state_dict(ostate)
     return resume["history"], resume["epoch"]
 
 
@@ -98,8 +128,16 @@ def batch_from(seqs, wins, cfg, rng, train=True):
         mask[b, cfg.seed_frames:n - 1] = 1.0
         style[b, d["style_id"]] = 1.0
     x_in, target, ctrl = xs[:, :-1], xs[:, 1:].copy(), cs[:, 1:]
-    cond = np.concatenate([ctrl * on[:, None, None], np.broadcast_to(on[:, None, None], (B, L, 1)),
-                           np.broadcast_to(style[:, None], (B, L, S))], axis=-1)
+    parts = [ctrl * on[:, None, None], np.broadcast_to(on[:, None, None], (B, L, 1)),
+             np.broadcast_to(style[:, None], (B, L, S))]
+    if cfg.beat_phase:     # the phase of frame t (the frame being predicted), on for a share of windows
+        ph = np.zeros((B, L + 1, 2), np.float32)
+        for b, (i, s) in enumerate(wins):
+            seg = seqs[i]["phase"][s:s + L + 1]
+            ph[b, :len(seg)] = seg
+        ph_on = (rng.random(B) < cfg.beat_phase_p) if train else np.ones(B, bool)
+        parts.append(ph[:, 1:] * ph_on[:, None, None])
+    cond = np.concatenate(parts, axis=-1)
     x_in = x_in.copy()
     if train and cfg.noise_sigma > 0:
         x_in[..., :-2] += rng.normal(0, cfg.noise_sigma, x_in[..., :-2].shape)
@@ -161,6 +199,11 @@ def main(argv=None, extra_loss=None):
     ap.add_argument("--data-dir", default=data_mod.DATA_DIR)
     ap.add_argument("--limit-seqs", type=int, default=0, help="use only the first N sequences (tests)")
     ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--lr-drop-at", type=float, help="share of the epochs after which lr / 10")
+    ap.add_argument("--beat-phase", action="store_true",
+                    help="add the beat-phase control input (a resumed run without it gets zero weights for it)")
+    ap.add_argument("--phase-warmup", type=int, default=0,
+                    help="with --beat-phase on a run without it: epochs that train only the new inputs' weights")
     args = ap.parse_args(argv)
 
     ddp = "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1
@@ -193,6 +236,12 @@ def main(argv=None, extra_loss=None):
         over["epochs"] = args.epochs
     if args.max_minutes is not None:
         over["max_minutes"] = args.max_minutes
+    if args.lr_drop_at is not None:
+        over["lr_drop_at"] = args.lr_drop_at
+    if args.beat_phase:
+        if resume and not cfg.beat_phase and args.phase_warmup:
+            over["phase_warmup_until"] = resume["epoch"] + args.phase_warmup
+        over["beat_phase"] = True
     if over:
         import dataclasses
         cfg = dataclasses.replace(cfg, **over)
@@ -206,6 +255,8 @@ def main(argv=None, extra_loss=None):
     if not styles_present:
         raise SystemExit("no training sequences")
     stats = prepare(seqs, cfg, resume["stats"] if resume else None)
+    if cfg.beat_phase:
+        add_beat_phase(seqs, skel, cfg.fps)
     train = [d for d in seqs if not d["valid"]]
     D = train[0]["x"].shape[1]
     model = TCLSTM(cfg, D, len(cfg.styles))
@@ -242,9 +293,13 @@ def main(argv=None, extra_loss=None):
 
     stopped_early = False
     for epoch in range(start_epoch, cfg.epochs):
-        lr = cfg.lr * (0.1 if epoch >= int(cfg.lr_drop_at * cfg.epochs) else 1.0)
+        # a grown beat-phase input first learns alone at the full rate, the trained model held
+        phase_only = cfg.beat_phase and epoch < cfg.phase_warmup_until
+        lr = cfg.lr * (0.1 if epoch >= int(cfg.lr_drop_at * cfg.epochs) and not phase_only else 1.0)
         for g in opt.param_groups:
             g["lr"] = lr
+        for name, p in model.named_parameters():
+            p.requires_grad_(not phase_only or name.endswith("cond.weight"))
         ep_rng = np.random.default_rng(cfg.seed + epoch)  # same windows and order on every rank
         wins = make_windows(train, cfg.seq_len, ep_rng)
         order = ep_rng.permutation(len(wins))
@@ -272,6 +327,9 @@ def main(argv=None, extra_loss=None):
                 sums.setdefault(name, 0.0)
             opt.zero_grad(set_to_none=True)
             loss.backward()
+            if phase_only:
+                for blk in model.blocks:
+                    blk.cond.weight.grad[:, :-2] = 0.0
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
             opt.step()
             for key in sums:

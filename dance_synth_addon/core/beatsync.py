@@ -34,6 +34,22 @@ def motion_beats(pos, fps):
     return (k + 1) / fps
 
 
+def phase_channels(beat_times, n_frames, fps):
+    """(n_frames, 2) beat phase [sin, cos](2 pi phi), phi the fraction of the way from one beat to the
+    next at each frame (extrapolated by the first and last intervals beyond them); zeros (the
+    channel off) with fewer than two beats. The model's beat-phase control input: training reads it
+    from the dance's own motion beats, synthesis from the music's beats in the style's count."""
+    b = np.unique(np.asarray(beat_times, np.float64))
+    out = np.zeros((n_frames, 2), np.float32)
+    if len(b) < 2 or n_frames == 0:
+        return out
+    t = np.arange(n_frames) / fps
+    i = np.clip(np.searchsorted(b, t, side="right") - 1, 0, len(b) - 2)
+    phi = (t - b[i]) / (b[i + 1] - b[i])       # < 0 before the first beat, > 1 after the last
+    out[:, 0], out[:, 1] = np.sin(2 * np.pi * phi), np.cos(2 * np.pi * phi)
+    return out
+
+
 def _in_bar(beats, places):
     """Times of the given places in each bar (beats from the downbeat; fractions between beats)."""
     t, pos = np.asarray(beats.times, np.float64), beats.bar_positions()
@@ -46,13 +62,14 @@ def _in_bar(beats, places):
     return np.unique(np.concatenate(out)) if out else np.zeros(0)
 
 
-def target_beats(music_beats, motion_b, style=None):
+def target_beats(music_beats, motion_b, style=None, step_s=None):
     """The music times the motion should step on, chosen by the take's own step rate (motion beats
-    per second) among: the style's count or every beat, every other beat or one per bar, every half
-    beat. music_beats: core.beats.Beats or beat times. -> (times, name)."""
+    per second; or one per step_s seconds, the style's typical step, before there is a take) among:
+    the style's count or every beat, every other beat or one per bar, every half beat.
+    music_beats: core.beats.Beats or beat times. -> (times, name)."""
     b = as_beats(music_beats)
     mb = np.asarray(b.times, np.float64)
-    if len(mb) < 2 or len(motion_b) < 2:
+    if len(mb) < 2 or (step_s is None and len(motion_b) < 2):
         return mb, "every beat"
     known = b.bar_positions() is not None
     pattern = STEP_PATTERNS.get(style)
@@ -68,7 +85,7 @@ def target_beats(music_beats, motion_b, style=None):
         coarse = (mb[::2], "every other beat")
     fine = (np.sort(np.concatenate([mb, (mb[:-1] + mb[1:]) / 2])), "half beats")
     span = max(mb[-1] - mb[0], 1e-9)
-    own = 1.0 / float(np.median(np.diff(motion_b)))
+    own = 1.0 / (float(step_s) if step_s is not None else float(np.median(np.diff(motion_b))))
     best = min((c for c in (main, coarse, fine) if len(c[0]) >= 2),
                key=lambda c: abs(np.log(own * span / len(c[0]))))
     return best
@@ -126,14 +143,16 @@ def pchip(x, y, xq):
     return h00 * y[i] + h10 * h[i] * m[i] + h01 * y[i + 1] + h11 * h[i] * m[i + 1]
 
 
-def sync(local_rot, root_pos, contacts, pos, fps, music_beats, strength=1.0, start_s=0.0, style=None):
+def sync(local_rot, root_pos, contacts, pos, fps, music_beats, strength=1.0, start_s=0.0, style=None,
+         targets=None):
     """A take (and its world positions, for its motion beats) re-timed onto music_beats
-    (core.beats.Beats or beat times, s of take time) in the style's count (target_beats).
+    (core.beats.Beats or beat times, s of take time) in the style's count (target_beats), or onto
+    targets = (times, name) when the take was sampled to step on those (the beat-phase input).
     strength 0..1 scales the warp (0: unchanged). -> (rot, root, contacts, info)."""
     T = local_rot.shape[0]
     duration = (T - 1) / fps
     mo = motion_beats(pos, fps)
-    targets, pattern = target_beats(music_beats, mo, style)
+    targets, pattern = targets if targets is not None else target_beats(music_beats, mo, style)
     tau, src = warp_map(mo, targets, duration, start=start_s)
     out_t = np.arange(T) / fps
     w = pchip(tau, src, out_t)

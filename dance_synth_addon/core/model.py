@@ -60,6 +60,8 @@ class Model:
         self.melody_stats = meta["melody_stats"]
         self.stage_radius = dict(meta.get("sampling", {}).get("stage_radius", {}))
         self.jitter_share = dict(meta.get("sampling", {}).get("jitter_share", {}))
+        self.step_interval = dict(meta.get("sampling", {}).get("step_interval", {}))
+        self.beat_phase = bool(self.cfg.get("beat_phase", False))
         self.seed_frames = int(self.cfg["seed_frames"])
         self.seeds = tensors.get("seeds")
         self.seed_styles = tensors.get("seed_styles")

@@ -60,11 +60,13 @@ class Record:
         self.E = np.zeros((B, T, Dc), np.float32)
 
 
-def sample_frames(model, style, X, targets, rngs, st, record=None, name="take"):
+def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", phases=None):
     """Fill X (B, T, D), normalised feature frames whose first seed_frames are given, frame by frame.
 
     targets: None (random dance: control off, EnergyGuard) or B requested melody lines (T,) in
     style units, one ControlLoop each. rngs: one Generator per row (its noise stream). st: Settings.
+    phases: None or B beat phases (T, 2) (beatsync.phase_channels), for weights with the beat-phase
+    input and a melody to follow; without them that input is 0 (off).
     record: a Record to fill, or None. A generator: yields t / T every PROGRESS_EVERY frames (the
     modal operator steps it and can stop it); returns X. Weights that blow up raise WeightsError
     at the next yield, not minutes later.
@@ -80,14 +82,22 @@ def sample_frames(model, style, X, targets, rngs, st, record=None, name="take"):
     onehot = np.zeros(len(model.styles))
     onehot[model.style_index(style)] = 1.0
     on = 1.0 if loops is not None else 0.0
-    static_in = np.concatenate([np.zeros(P), [on], onehot]).astype(np.float32)
+    n_phase = net.cond_dim - P - 1 - len(onehot)          # 2 with the beat-phase input, else 0
+    if phases is not None and (loops is None or n_phase != 2):
+        raise ValueError("a beat phase needs weights with the beat-phase input and melody targets")
+    static_in = np.concatenate([np.zeros(P), [on], onehot, np.zeros(n_phase)]).astype(np.float32)
     # the control flag and style are the same every frame: their terms are one row; the requested
     # trend (melody only) adds its rows' terms per chunk of frames, the feedback per frame
     static_terms = net.cond_terms(static_in)[None]
     trends = [lp.open_loop().astype(np.float32) for lp in loops] if loops is not None else None
     w_trend = net.cond_rows(slice(0, P))
+    if phases is not None:      # the phase joins the trend as known-in-advance inputs
+        trends = [np.concatenate([tr, np.asarray(ph, np.float32)], axis=1) for tr, ph in zip(trends, phases)]
+        w_trend = np.concatenate([w_trend, net.cond_rows(slice(net.cond_dim - 2, net.cond_dim))])
     if record is not None:
         record.C[:, :] = static_in
+        if phases is not None:
+            record.C[:, :, -2:] = np.asarray(phases, np.float32)
     state = net.init_state(B)
     noise = SmoothNoise(rngs, Dc, st.noise_correlation, st.noise_order)
     zero_logits = np.zeros((B, 2), np.float32)

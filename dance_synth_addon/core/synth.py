@@ -41,6 +41,7 @@ def _check_params(model, style, seconds, takes, temperature):
 
 
 MELODY_SOURCES = ("curve", "music")
+STEP_S = 0.75                  # a style's step interval when its weights do not state it (data: 0.6-1.0 s)
 
 
 def requested_line(model, style, melody, n_frames, source="curve"):
@@ -134,16 +135,22 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     elif model.seed_clips(style) is None:
         raise InputError(f"the weights carry no seed clips for {style!r}; pass a seed motion")
     target = requested_line(model, style, melody, T, st.melody_source) if melody is not None else None
+    beats = beats_mod.as_beats(beats)
+    steps = phase = None
+    if target is not None and model.beat_phase and beats is not None and st.beat_sync > 0 and len(beats.times) >= 2:
+        # weights with the beat-phase input are told where the steps go, in the style's count
+        steps = beatsync.target_beats(beats, None, style, step_s=model.step_interval.get(style, STEP_S))
+        phase = beatsync.phase_channels(steps[0], T, model.fps)
     out = []
     with blas.pinned(1):
         for i, k in enumerate(numbers):
             rng = np.random.default_rng([seed, k])
             X = _seeded_frames(model, style, T, seed_motion, rng)
             frames = sample_frames(model, style, X, None if target is None else [target], [rng], st,
-                                   name=f"take {k + 1}")
+                                   name=f"take {k + 1}", phases=None if phase is None else [phase])
             for frac in frames:
                 yield (i + frac) / len(numbers)
-            out.append(_motion(model, style, seed, k, X[0], target, st, beats))
+            out.append(_motion(model, style, seed, k, X[0], target, st, beats, steps))
     return out
 
 
@@ -160,7 +167,7 @@ def _seeded_frames(model, style, T, seed_motion, rng):
     return X
 
 
-def _motion(model, style, seed, k, X, target, st, beats=None):
+def _motion(model, style, seed, k, X, target, st, beats=None, steps=None):
     """Normalised frames (T, D) of take k -> Motion (decoded, jitter-filtered, seam inertialized, beat-synced, kept on
     its style's stage (core.stage), feet locked, melody line measured).
     Non-finite frames (weights that blow up) are an error, never a file full of nan."""
@@ -179,7 +186,8 @@ def _motion(model, style, seed, k, X, target, st, beats=None):
     if beats is not None and st.beat_sync > 0 and len(beats.times) >= 2:
         pos = skeleton.fk(model.skel, rot, root)[0]
         rot, root, contacts, sync_info = beatsync.sync(rot, root, contacts, pos, model.fps, beats, st.beat_sync,
-                                                       start_s=model.seed_frames / model.fps, style=style)
+                                                       start_s=model.seed_frames / model.fps, style=style,
+                                                       targets=steps)
         info.update(sync_info)
     if st.keep_on_stage:
         root = stage.keep_on_stage(root, model.fps, model.stage_radius.get(style))

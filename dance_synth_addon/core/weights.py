@@ -30,10 +30,20 @@ _FPS_RANGE = (1.0, 240.0)
 _MAX_STYLES, _MAX_JOINTS = 64, 256
 
 
+def control_channels(cfg, styles):
+    """The model's control inputs in order: the melody trend's points, the control flag, the
+    style one-hot, and (config beat_phase) the beat phase's sin and cos."""
+    out = [f"trend_{k + 1}" for k in range(cfg["control_points"])] + ["control_on"]
+    out += [f"style_{st}" for st in styles]
+    if cfg.get("beat_phase", False):
+        out += ["beat_sin", "beat_cos"]
+    return out
+
+
 def expected_shapes(cfg, D, n_styles):
     """Every tensor the model needs, by torch state_dict name -> shape."""
     ch, code, H = cfg["channels"], cfg["code"], cfg["lstm_hidden"]
-    K = cfg["control_points"] + 1 + n_styles
+    K = cfg["control_points"] + 1 + n_styles + (2 if cfg.get("beat_phase", False) else 0)
     ki, kr = cfg["input_kernel"], cfg["res_kernel"]
     s = {"in1.weight": (ch, D, ki), "in1.bias": (ch,), "in2.weight": (ch, ch, ki), "in2.bias": (ch,)}
     for b in range(len(cfg["dilations"])):
@@ -54,9 +64,13 @@ def expected_shapes(cfg, D, n_styles):
 # optional meta "sampling": {"stage_radius": {style: m}}, how far a take's slow wandering may go
 # (core/stage.py), and {"jitter_share": {style: share}}, the share of joint-velocity power at
 # 7-15 Hz a take is smoothed down to (core/dejitter.py); both from the style's training dances
-# (training/calibrate.py); absent = no bound, no filter
+# (training/calibrate.py); absent = no bound, no filter. {"step_interval": {style: s}}, the style's
+# median motion-beat interval, which picks the music's count for the beat-phase input
 STAGE_RADIUS_RANGE = (0.1, 100.0)
 JITTER_SHARE_RANGE = (0.0, 1.0)         # a share of the power
+
+
+STEP_INTERVAL_RANGE = (0.1, 5.0)        # s between a style's motion beats (the beat-phase input's count)
 
 
 def _int_in(v, lo, hi):
@@ -81,6 +95,8 @@ def check_limits(meta, name="weights"):
             or not all(_int_in(d, 1, _MAX_DILATION) for d in dil):
         raise WeightsError(f"{name}: config dilations must be 1 to {_MAX_BLOCKS} integers from 1 to "
                            f"{_MAX_DILATION}, got {str(dil)[:80]}")
+    if not isinstance(cfg.get("beat_phase", False), bool):
+        raise WeightsError(f"{name}: config beat_phase must be true or false, got {cfg.get('beat_phase')!r}")
     lo_s, hi_s = cfg.get("log_sigma_min"), cfg.get("log_sigma_max")
     if not (_number_in(lo_s, -50, 50) and _number_in(hi_s, -50, 50) and lo_s < hi_s):
         raise WeightsError(f"{name}: config log_sigma_min < log_sigma_max must be numbers in -50..50")
@@ -114,6 +130,11 @@ def check_limits(meta, name="weights"):
             or not all(_number_in(v, *JITTER_SHARE_RANGE) for v in shares.values()):
         raise WeightsError(f"{name}: sampling jitter_share must map styles to shares from "
                            f"{JITTER_SHARE_RANGE[0]:g} to {JITTER_SHARE_RANGE[1]:g}")
+    steps = sampling.get("step_interval", {})
+    if not isinstance(steps, dict) or not set(steps) <= set(styles) \
+            or not all(_number_in(v, *STEP_INTERVAL_RANGE) for v in steps.values()):
+        raise WeightsError(f"{name}: sampling step_interval must map styles to seconds from "
+                           f"{STEP_INTERVAL_RANGE[0]:g} to {STEP_INTERVAL_RANGE[1]:g}")
 
 
 def validate(tensors, meta, name="weights"):
@@ -132,6 +153,9 @@ def validate(tensors, meta, name="weights"):
         raise WeightsError(f"{name}: meta is incomplete ({e!r})") from None
     if meta["feature_layout"] != layout(J):
         raise WeightsError(f"{name}: feature layout differs from this add-on's")
+    if "control_channels" in meta and meta["control_channels"] != control_channels(cfg, meta["styles"]):
+        raise WeightsError(f"{name}: control channels {str(meta['control_channels'])[:120]} are not the ones "
+                           "its config gives; this add-on cannot feed them")
     for key, shape in shapes.items():
         if key not in tensors:
             raise WeightsError(f"{name}: missing tensor {key!r}")
