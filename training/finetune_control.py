@@ -36,25 +36,15 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from training import data as data_mod, train as train_mod  # noqa: E402
 from training.model import from_weights, losses  # noqa: E402
-from dance_synth_addon.core import beatsync, features, melody, sampling, synth, weights as wmod  # noqa: E402
+from dance_synth_addon.core import features, melody, sampling, synth, weights as wmod  # noqa: E402
 
 LEVEL_SIGMA_S = 0.5     # smoothing of requested and produced level in the melody loss
 WINDOW = 240            # frames per own take (8 s: 30 seed + 210 free)
-BEAT_TEMPO = (0.8, 1.25)    # the own takes' beat: the style's step interval x this factor
-
-
-# --phase-lr-gain A: during the fine-tune the beat-phase inputs are fed x A and their weights held / A
-# (the same model), so Adam's steps move the phase's effect A times faster; the file gets them back x A
-PHASE_GAIN = {"A": 1.0}
 
 
 def weights_tensors(model, base_tensors):
     """The model's current tensors in the weights-file layout, with the base file's seed clips."""
     t = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in model.state_dict().items()}
-    if PHASE_GAIN["A"] != 1.0:
-        for k in t:
-            if k.endswith("cond.weight"):
-                t[k][:, -2:] *= PHASE_GAIN["A"]
     t["seeds"], t["seed_styles"] = base_tensors["seeds"], base_tensors["seed_styles"]
     return t
 
@@ -67,15 +57,11 @@ RECIPE_GAIN = 4.0        # control loop of the own takes the shipped weights wer
 RECIPE_INTEGRAL = 0.0    # ... (synthesis has run gain 8 with the integral since; see the model card)
 
 
-def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), gain=RECIPE_GAIN, integral=RECIPE_INTEGRAL,
-              step_s=None):
+def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), gain=RECIPE_GAIN, integral=RECIPE_INTEGRAL):
     """Free-running takes from the windows' seed frames, requesting each window's melody line with its
     swing about the style's mean stretched by a random factor in `stretch` (8 s of a dance spans less
     of the style's range than a drawn curve, which fit_to_style maps onto its 5th..95th percentiles).
-    step_s (weights with the beat-phase input): each take is also given a steady beat, one per
-    step_s x a random tempo factor in BEAT_TEMPO, at a random phase.
-    -> own frames X (B, L, D), control inputs C (B, L, K), draws E (B, L, Dc), requests (B, L),
-    beat phases (B, L, 2) or None."""
+    -> own frames X (B, L, D), control inputs C (B, L, K), draws E (B, L, Dc), requests (B, L)."""
     B, L, S, D = len(wins), WINDOW, rt.seed_frames, rt.D
     X = np.zeros((B, L, D), np.float32)
     req = np.zeros((B, L))
@@ -85,17 +71,11 @@ def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), gain=RECIPE_GAIN,
         X[b, :S] = seqs[i]["x"][s:s + S]
         req[b] = np.maximum(mean + (seqs[i]["melody"][s:s + L] - mean) * rng.uniform(*stretch), 0.0)
     req[:, :S] = np.asarray([seqs[i]["melody"][s:s + S] for i, s in wins])   # the seed frames' own level
-    phases = None
-    if step_s is not None:
-        phases = []
-        for b in range(B):
-            iv = step_s * rng.uniform(*BEAT_TEMPO)
-            phases.append(beatsync.phase_channels(rng.uniform(0, iv) + np.arange(0, L / rt.fps + iv, iv), L, rt.fps))
     rec = sampling.Record(B, L, rt.net.cond_dim, D - 2)
     st = sampling.Settings(control_gain=gain, control_integral=integral)
     sampling.run(sampling.sample_frames(rt, style, X, req, [np.random.default_rng([seed, b]) for b in range(B)],
-                                        st, record=rec, phases=phases))
-    return X, rec.C, rec.E, req, None if phases is None else np.asarray(phases, np.float32)
+                                        st, record=rec))
+    return X, rec.C, rec.E, req
 
 
 def smooth(x, sigma):
@@ -106,18 +86,10 @@ def smooth(x, sigma):
     return F.conv1d(F.pad(x[:, None], (r, r), mode="replicate"), k)[:, 0]
 
 
-def phase_fed(model, c):
-    """Control inputs (torch, (..., K)) as the fine-tuned model takes them (see PHASE_GAIN)."""
-    if PHASE_GAIN["A"] == 1.0 or not model.cfg.beat_phase:
-        return c
-    c = c.clone()
-    c[..., -2:] *= PHASE_GAIN["A"]
-    return c
-
-
 def own_outputs(model, X, C):
     """mu, log_sigma of the model over its own takes (frames 1..L-1), with gradients."""
-    return model(torch.from_numpy(X[:, :-1]), phase_fed(model, torch.from_numpy(C[:, 1:])))[:2]
+    mu, ls, _, _ = model(torch.from_numpy(X[:, :-1]), torch.from_numpy(C[:, 1:]))
+    return mu, ls
 
 
 def own_sample(rt, outputs, E):
@@ -145,21 +117,6 @@ def melody_loss(rt, X, sample, req, style, level_sigma_s=LEVEL_SIGMA_S):
     return loss, gap, float(a.detach().mean() / b.mean())
 
 
-def beat_loss(rt, sample, phases):
-    """The share of the own takes' joint speed (the melody joints, Bailando's 5-frames-at-60-fps
-    smoothing) that falls near their beats, weighted (1 + cos phase) / 2: lower when the motion
-    slows on the beat (a motion beat) and moves between beats. sample from own_sample, phases
-    (B, L, 2) -> (loss, the same share for the data's phase-free baseline 0.5)."""
-    S = rt.seed_frames
-    sp = features.melody_speed_index(rt.skel)
-    v = sample[..., torch.from_numpy(sp.ravel())].view(*sample.shape[:2], *sp.shape)
-    v = v * torch.from_numpy(rt.std[sp]) + torch.from_numpy(rt.mean[sp])
-    level = smooth(v.norm(dim=-1).sum(-1), beatsync.BEAT_SMOOTH_S * rt.fps)          # (B, T')
-    w = torch.from_numpy((1.0 + phases[:, S:, 1]) / 2.0)                            # cos of the phase
-    share = (level * w).sum(-1) / level.sum(-1).clamp_min(1e-6)
-    return share.mean(), float(w.mean())
-
-
 def quick_r(rt, seqs):
     """Mean Pearson r of 20 s takes on two held-out validation lines and the example song (a progress
     signal only; benchmarks/control.py is the measurement)."""
@@ -184,9 +141,6 @@ def main(argv=None):
     ap.add_argument("--max-iterations", type=int, default=249,
                     help="stop after this many iterations (249: the shipped weights; 0 = until --minutes)")
     ap.add_argument("--melody-weight", type=float, default=1.0, help="x the melody loss (1.0: the shipped recipe)")
-    ap.add_argument("--beat-weight", type=float, default=0.0,
-                    help="x the beat loss on own takes given a beat (weights with the beat-phase input)")
-    ap.add_argument("--phase-lr-gain", type=float, default=1.0, help="see PHASE_GAIN")
     ap.add_argument("--lr", type=float, default=3e-5, help="Adam learning rate (3e-5: the shipped recipe)")
     ap.add_argument("--own-batch", type=int, default=12)
     ap.add_argument("--control-gain", type=float, default=RECIPE_GAIN,
@@ -215,11 +169,6 @@ def main(argv=None):
     base_tensors, meta = wmod.load(a.weights)
     model = from_weights(base_tensors, meta).train()
     cfg = model.cfg
-    PHASE_GAIN["A"] = float((ck["args"] if ck is not None else vars(a)).get("phase_lr_gain", 1.0))   # the run's own
-    if PHASE_GAIN["A"] != 1.0 and cfg.beat_phase:
-        with torch.no_grad():
-            for blk in model.blocks:
-                blk.cond.weight[:, -2:] /= PHASE_GAIN["A"]
     opt = torch.optim.Adam(model.parameters(), lr=a.lr)
     it, hist, wall0 = 0, [], 0.0
     if ck is not None:
@@ -233,8 +182,7 @@ def main(argv=None):
         run_args = ck["args"] if ck is not None else vars(a)       # the training run's settings
         m2["training"]["finetune_control"] = {
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": LEVEL_SIGMA_S, "window": WINDOW,
-            **{k: run_args.get(k, 0.0) for k in ("melody_weight", "beat_weight", "lr", "own_batch", "control_gain",
-                                                 "control_integral")},
+            **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "control_gain", "control_integral")},
             "history_tail": hist[-5:]}
         if "finetune_control" in meta.get("training", {}):      # started from fine-tuned weights
             m2["training"]["finetune_control"]["previous"] = meta["training"]["finetune_control"]
@@ -247,11 +195,8 @@ def main(argv=None):
     if a.limit_seqs:
         seqs = [d for d in seqs if not d["valid"]][:a.limit_seqs] + [d for d in seqs if d["valid"]][:2]
     train_mod.prepare(seqs, cfg, stats)
-    steps = {}
     if cfg.beat_phase:
         train_mod.add_beat_phase(seqs, dskel, cfg.fps)
-        from training.calibrate import step_intervals
-        steps = step_intervals(dskel, seqs, cfg.styles, cfg.fps)
     train = [d for d in seqs if not d["valid"]]
     # own-take windows per style: (sequence index, start), half-overlapping, training split only
     cands = {st: [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == st
@@ -278,7 +223,7 @@ def main(argv=None):
         bw = [wins[i] for i in rng.choice(len(wins), min(cfg.batch, len(wins)), replace=False)]
         x, c, y, m = train_mod.batch_from(train, bw, cfg, rng)
         x = F.dropout(x, cfg.input_dropout, training=True)
-        mu, ls, lg, _ = model(x, phase_fed(model, c))
+        mu, ls, lg, _ = model(x, c)
         l_data, parts = losses(mu, ls, lg, y, m, cfg)
         # the melody loss on own takes of one style
         style = styles[int(rng.integers(len(styles)))]
@@ -286,18 +231,14 @@ def main(argv=None):
         ow = [cand[j] for j in rng.choice(len(cand), min(a.own_batch, len(cand)), replace=False)]
         rt = runtime_model(model, base_tensors, meta)
         t0 = time.time()
-        beat = a.beat_weight > 0 and cfg.beat_phase
         with torch.no_grad():
-            X, C, E, req, ph = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)), gain=a.control_gain,
-                                         integral=a.control_integral, step_s=steps.get(style, synth.STEP_S) if beat else None)
+            X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)), gain=a.control_gain,
+                                     integral=a.control_integral)
         t_own = time.time() - t0
         out = own_outputs(model, X, C)
         sample = own_sample(rt, out, E)
         l_mel, gap, ratio = melody_loss(rt, X, sample, req, style)
         loss = l_data + a.melody_weight * l_mel
-        if beat:
-            l_beat, _ = beat_loss(rt, sample, ph)
-            loss = loss + a.beat_weight * l_beat
         for g in opt.param_groups:
             g["lr"] = a.lr * min(1.0, (it + 1) / 30.0)          # warm-up: Adam's moments start empty
         opt.zero_grad(set_to_none=True)
@@ -308,8 +249,6 @@ def main(argv=None):
         row = {"iteration": it, "nll": parts["nll"], "bce": parts["bce"], "melody": float(l_mel.detach()),
                "level_ratio": ratio, "style": style, "torch_numpy_gap": gap,
                "own_take_s": t_own, "minutes": (wall0 + time.time() - t_start) / 60.0}
-        if beat:
-            row["beat_share"] = float(l_beat.detach())
         if it % a.eval_every == 0:
             model.eval()
             row["val_nll"] = train_mod.evaluate(model, seqs, cfg, rng)
