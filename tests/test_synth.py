@@ -504,3 +504,22 @@ def test_foot_lock_eases_between_two_pins_without_a_jump():
     print(f"pins {gap:.3f} m apart; largest step {step.max():.3f} m")
     assert gap > 0.25 and np.abs(ankle[2:18] - ankle[10]).max() < 1e-3   # pinned during the contact
     assert step.max() < 0.3 * gap
+
+
+def test_contact_gaps_of_a_frame_or_two_do_not_release_the_foot():
+    c = np.zeros(40)
+    c[2:10] = c[11:20] = c[22:30] = c[33:38] = 1       # gaps of 1, 2 and 3 frames
+    assert footlock.contact_segments(c) == [(2, 30), (33, 38)]
+    assert footlock.contact_segments(c, max_gap=0) == [(2, 10), (11, 20), (22, 30), (33, 38)]
+    assert footlock.contact_segments(np.ones(5)) == [(0, 5)] and footlock.contact_segments(np.zeros(5)) == []
+
+
+def test_pin_ramps_ease_in_and_out_without_a_kink():
+    """The pin weight rises and falls as a smoothstep: its steps are smallest at both ends of the
+    ease (a linear ease starts and stops the foot at full speed, 7-15 Hz power in the legs)."""
+    w = footlock._ramps(40, [(15, 25)])[0]
+    ease = w[15 - footlock.BLEND_FRAMES - 1:16]                 # 0 ... 1 into the contact
+    d = np.diff(ease)
+    assert ease[0] == 0 and ease[-1] == 1 and np.all(d > 0)
+    assert d[0] < d[len(d) // 2] and d[-1] < d[len(d) // 2]
+    assert np.allclose(w[24:24 + footlock.BLEND_FRAMES + 2], ease[::-1])     # out as in, mirrored

@@ -8,6 +8,7 @@ from . import quat
 from .skeleton import fk, fk_update
 
 BLEND_FRAMES = 4
+MAX_GAP_FRAMES = 2
 MIN_CONTACT_FRAMES = 3
 SWING_CLEARANCE = 0.025    # m: a swinging foot's toes stay this far over the floor (see lock_feet)
 LIFT_PASSES = 3
@@ -48,9 +49,17 @@ def two_bone_ik(a, b, c, t, a_gr, b_gr, a_lr, b_lr, hinge=None, eps=1e-4):
     return quat.normalize(quat.mul(a_lr, quat.mul(r2, r0))), quat.normalize(quat.mul(b_lr, r1))
 
 
-def contact_segments(c, min_len=MIN_CONTACT_FRAMES):
-    """(T,) 0/1 -> list of (start, end_exclusive) runs of 1 at least min_len long."""
+def contact_segments(c, min_len=MIN_CONTACT_FRAMES, max_gap=MAX_GAP_FRAMES):
+    """(T,) 0/1 -> list of (start, end_exclusive) runs of 1 at least min_len long, after gaps of at
+    most max_gap frames inside a contact are closed (a label that drops for a frame or two would
+    release the foot and pin it again elsewhere)."""
     c = np.asarray(c) > 0.5
+    if max_gap > 0:
+        on = np.flatnonzero(c)
+        c = c.copy()
+        for a, b in zip(on[:-1], on[1:]):
+            if 1 < b - a <= max_gap + 1:
+                c[a:b] = True
     out, t, T = [], 0, len(c)
     while t < T:
         if c[t]:
@@ -71,13 +80,15 @@ def leg_chains(skel):
 
 def _ramps(T, segments):
     """Per contact segment its pin weight (T,): 1 in the contact, easing to 0 over BLEND_FRAMES
-    before and after it."""
+    before and after it (smoothstep: a linear ease starts and stops the foot in a frame, which put
+    7-15 Hz power into the legs)."""
     out = []
     for s, e in segments:
         w = np.zeros(T)
         w[s:e] = 1.0
         for k in range(1, BLEND_FRAMES + 1):
             v = 1.0 - k / (BLEND_FRAMES + 1)
+            v = v * v * (3.0 - 2.0 * v)
             for f in (s - k, e - 1 + k):
                 if 0 <= f < T:
                     w[f] = max(w[f], v)
