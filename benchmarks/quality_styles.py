@@ -4,8 +4,9 @@ as a ratio to the validation dances' own FID_k (x1 = as real as unseen real danc
 and the supporting foot's slide (the lower foot's ball, at any height: the skating measure misses
 a foot held just over its threshold) as ratios to the validation dances', the seam (fastest joint
 in the first 1.5 s over the take's 99th percentile), frames with a foot more than 1 cm below the
-floor, and travel (farthest from the start within 30 s) beside the real dances', and jitter (the share of joint-velocity power at
-7-15 Hz, core.dejitter) as a ratio to the validation dances'. Mean and spread over seeds.
+floor, and travel (farthest from the start within 30 s) beside the real dances', and jitter (the
+share of joint-velocity power at 7-15 Hz, core.dejitter) as a ratio to the validation dances'.
+Mean and spread over seeds.
 Music mode: the validation dance's own song where the data has audio (Tang: waltz, rumba,
 cha-cha), else (CMU modern, salsa: no audio) the validation dance's own melody line, a held-out
 line; Beat Sync off (benchmarks/beats.py measures it on). Foot skating: the horizontal speed of

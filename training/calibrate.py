@@ -2,11 +2,11 @@
 meta: sampling.stage_radius (core/stage.py), how far a take's slow wandering may go, the 90th
 percentile over the style's training dances of how far their slow path (2 s smoothing) gets in
 30 s; sampling.jitter_share (core/dejitter.py), the median over them of the share of joint-velocity
-power at 7-15 Hz; sampling.step_interval, their median motion-beat interval (core/beatsync.py); and the seed clips takes start from (tensors seeds, seed_styles): of
-SEED_CANDIDATES windows of the style's training dances, the SEEDS_PER_STYLE this weights file's
-model continues most smoothly (the largest seam, evaluate.seam_ratio, over SCREEN_TAKES random and
-SCREEN_TAKES melody-driven SCREEN_S takes from each), as how a clip hands over depends on the clip
-and the model together. Validation dances are not read: they stay the unit of the benchmarks.
+power at 7-15 Hz; sampling.step_interval, their median motion-beat interval (core/beatsync.py);
+and the seed clips takes start from (tensors seeds, seed_styles): of SEED_CANDIDATES windows of
+the style's training dances, the SEEDS_PER_STYLE this weights file's model continues most smoothly
+(the largest seam, evaluate.seam_ratio, over SCREEN_TAKES random and SCREEN_TAKES melody-driven
+SCREEN_S takes from each), as how a clip hands over depends on the clip and the model together. Validation dances are not read: they stay the unit of the benchmarks.
 
     python training/calibrate.py [WEIGHTS] [--data-dir DIR] [--dry-run] [--seed-candidates 32]
                                  [--screen-seconds 30]      # about 22 minutes on the bundled weights

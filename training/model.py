@@ -9,6 +9,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from dance_synth_addon.core.weights import control_size
+
 
 class CausalConv(nn.Conv1d):
     """Conv1d that only sees the past: left padding (kernel - 1) * dilation."""
@@ -49,7 +51,7 @@ class TCLSTM(nn.Module):
         self.cfg = cfg
         self.feat_dim = feat_dim
         self.cont_dim = feat_dim - 2
-        self.cond_dim = cfg.control_points + 1 + n_styles + (2 if cfg.beat_phase else 0)
+        self.cond_dim = control_size(cfg.control_points, n_styles, cfg.beat_phase)
         ch = cfg.channels
         self.in1 = CausalConv(feat_dim, ch, cfg.input_kernel)
         self.in2 = CausalConv(ch, ch, cfg.input_kernel)

@@ -24,7 +24,8 @@ sys.path.insert(0, ROOT)
 from training import config as config_mod  # noqa: E402
 from training import data as data_mod  # noqa: E402
 from training.model import TCLSTM, losses  # noqa: E402
-from dance_synth_addon.core import beatsync, melody, skeleton as skel_mod  # noqa: E402
+from training.evaluate import decode_fk  # noqa: E402
+from dance_synth_addon.core import beatsync, melody  # noqa: E402
 
 
 def prepare(seqs, cfg, stats=None):
@@ -49,10 +50,8 @@ def prepare(seqs, cfg, stats=None):
 def add_beat_phase(seqs, skel, fps):
     """d["phase"] (T, 2): the beat phase of each dance from its own motion beats (the local minima
     of its joint speed, core.beatsync.motion_beats), the input the model learns to step on."""
-    from dance_synth_addon.core import features
     for d in seqs:
-        rot, root, _ = features.decode(skel, d["features"].astype(np.float64))
-        pos = skel_mod.fk(skel, rot, root)[0]
+        pos = decode_fk(skel, d["features"])[0]
         d["phase"] = beatsync.phase_channels(beatsync.motion_beats(pos, fps), len(d["features"]), fps)
 
 
@@ -69,24 +68,22 @@ def restore(resume, model, opt):
     if not resume:
         return [], 0
     state, own = dict(resume["model"]), model.state_dict()
-    grown = {}
-    for k, v in state.items():
-        if k.endswith("cond.weight") and v.shape[1] < own[k].shape[1]:
-            grown[k] = v.shape[1]
-            state[k] = torch.cat([v, torch.zeros(v.shape[0], own[k].shape[1] - v.shape[1], *v.shape[2:])], 1)
+
+    def grow(v, k):         # zero columns for the inputs the checkpoint lacks
+        return torch.cat([v, torch.zeros(v.shape[0], own[k].shape[1] - v.shape[1], *v.shape[2:])], 1)
+
+    grown = {k for k, v in state.items() if k.endswith("cond.weight") and v.shape[1] < own[k].shape[1]}
+    for k in grown:
+        state[k] = grow(state[k], k)
     model.load_state_dict(state)
     ostate = resume["optimizer"]
     if grown:
         names = list(own)
         ostate = {"param_groups": ostate["param_groups"], "state": dict(ostate["state"])}
         for i, st in ostate["state"].items():
-            k = names[i]
-            if k in grown:
-                st = dict(st)
-                for key, v in st.items():
-                    if torch.is_tensor(v) and v.dim() == 3:
-                        st[key] = torch.cat([v, torch.zeros(v.shape[0], own[k].shape[1] - v.shape[1], *v.shape[2:])], 1)
-                ostate["state"][i] = st
+            if names[i] in grown:
+                ostate["state"][i] = {key: grow(v, names[i]) if torch.is_tensor(v) and v.dim() == 3 else v
+                                      for key, v in st.items()}
     opt.load_state_dict(ostate)
     return resume["history"], resume["epoch"]
 

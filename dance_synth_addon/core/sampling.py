@@ -9,6 +9,7 @@ import numpy as np
 
 from .control import CONTROL_GAIN, GUARD_EVERY, INTEGRAL, NOISE_FOLLOW, ControlLoop, EnergyGuard
 from .errors import WeightsError
+from .weights import PHASE_CHANNELS
 from .noise import NOISE_CORRELATION, NOISE_ORDER, SmoothNoise
 
 COND_CHUNK = 64                # frames of control-conv terms computed at once (640 KB: stays in L2)
@@ -83,8 +84,8 @@ def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", 
     onehot = np.zeros(len(model.styles))
     onehot[model.style_index(style)] = 1.0
     on = 1.0 if loops is not None else 0.0
-    n_phase = net.cond_dim - P - 1 - len(onehot)          # 2 with the beat-phase input, else 0
-    if phases is not None and (loops is None or n_phase != 2):
+    n_phase = net.cond_dim - P - 1 - len(onehot)          # the beat-phase inputs (last), if any
+    if phases is not None and (loops is None or n_phase != len(PHASE_CHANNELS)):
         raise ValueError("a beat phase needs weights with the beat-phase input and melody targets")
     static_in = np.concatenate([np.zeros(P), [on], onehot, np.zeros(n_phase)]).astype(np.float32)
     # the control flag and style are the same every frame: their terms are one row; the requested
@@ -94,11 +95,11 @@ def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", 
     w_trend = net.cond_rows(slice(0, P))
     if phases is not None:      # the phase joins the trend as known-in-advance inputs
         trends = [np.concatenate([tr, np.asarray(ph, np.float32)], axis=1) for tr, ph in zip(trends, phases)]
-        w_trend = np.concatenate([w_trend, net.cond_rows(slice(net.cond_dim - 2, net.cond_dim))])
+        w_trend = np.concatenate([w_trend, net.cond_rows(slice(net.cond_dim - n_phase, net.cond_dim))])
     if record is not None:
         record.C[:, :] = static_in
         if phases is not None:
-            record.C[:, :, -2:] = np.asarray(phases, np.float32)
+            record.C[:, :, -n_phase:] = np.asarray(phases, np.float32)
     state = net.init_state(B)
     noise = SmoothNoise(rngs, Dc, st.noise_correlation, st.noise_order)
     zero_logits = np.zeros((B, 2), np.float32)

@@ -30,20 +30,26 @@ _FPS_RANGE = (1.0, 240.0)
 _MAX_STYLES, _MAX_JOINTS = 64, 256
 
 
+PHASE_CHANNELS = ("beat_sin", "beat_cos")
+
+
+def control_size(control_points, n_styles, beat_phase):
+    """How many control inputs the model takes (control_channels lists them)."""
+    return control_points + 1 + n_styles + (len(PHASE_CHANNELS) if beat_phase else 0)
+
+
 def control_channels(cfg, styles):
     """The model's control inputs in order: the melody trend's points, the control flag, the
     style one-hot, and (config beat_phase) the beat phase's sin and cos."""
     out = [f"trend_{k + 1}" for k in range(cfg["control_points"])] + ["control_on"]
     out += [f"style_{st}" for st in styles]
-    if cfg.get("beat_phase", False):
-        out += ["beat_sin", "beat_cos"]
-    return out
+    return out + (list(PHASE_CHANNELS) if cfg.get("beat_phase", False) else [])
 
 
 def expected_shapes(cfg, D, n_styles):
     """Every tensor the model needs, by torch state_dict name -> shape."""
     ch, code, H = cfg["channels"], cfg["code"], cfg["lstm_hidden"]
-    K = cfg["control_points"] + 1 + n_styles + (2 if cfg.get("beat_phase", False) else 0)
+    K = control_size(cfg["control_points"], n_styles, cfg.get("beat_phase", False))
     ki, kr = cfg["input_kernel"], cfg["res_kernel"]
     s = {"in1.weight": (ch, D, ki), "in1.bias": (ch,), "in2.weight": (ch, ch, ki), "in2.bias": (ch,)}
     for b in range(len(cfg["dilations"])):
@@ -68,8 +74,6 @@ def expected_shapes(cfg, D, n_styles):
 # median motion-beat interval, which picks the music's count for the beat-phase input
 STAGE_RADIUS_RANGE = (0.1, 100.0)
 JITTER_SHARE_RANGE = (0.0, 1.0)         # a share of the power
-
-
 STEP_INTERVAL_RANGE = (0.1, 5.0)        # s between a style's motion beats (the beat-phase input's count)
 
 
