@@ -7,9 +7,9 @@
 2. Per style, music-driven takes (the example song; the style's validation songs where the data
    has them), Beat Sync 0 vs 1: Bailando's beat-alignment score against the song's beats minus the
    same score against beats shifted by a random 0.25-0.75 beat (the off-beat control), rhythm hit
-   rate (a motion beat within 100 ms of a music beat), the count the warp chose (core.beatsync
-   STEP_PATTERNS) and its hit rate (a motion beat within 100 ms of a place in that count, against
-   the same count shifted like the control), melody r (the 0.15 s lines, and both lines
+   rate (a motion beat within 100 ms of a music beat), the count Beat Sync steers the steps onto
+   (core.beatsync STEP_PATTERNS, by the style's step rate) and its hit rate (a motion beat within
+   100 ms of a place in that count, against the same count shifted like the control), melody r (the 0.15 s lines, and both lines
    smoothed over 1 s: the energy trend without the beat-scale pulses), foot skating and FID_k as ratios
    to the style's validation dances (benchmarks/quality_styles.py's measures).
 3. docs/beat_sync.png: one take's music beats, motion beats and foot contacts, off and on.
@@ -121,9 +121,11 @@ def main():
                     music = b.times[b.times > model.seed_frames / fps]
                     shift = rng.uniform(0.25, 0.75) * 60.0 / b.tempo
                     off = music + shift
-                    count, count_name = beatsync.target_beats(b, mb, style)
+                    # the steps Beat Sync steers onto (the same for the take with it off)
+                    count, count_name = beatsync.target_beats(b, None, style,
+                                                              step_s=model.step_interval.get(style, synth.STEP_S))
                     count = count[count > model.seed_frames / fps]
-                    names.append(m.info.get("beat_pattern", count_name))
+                    names.append(count_name)
                     k = np.array(E.kinetic_windows(pos[model.seed_frames:], fps))
                     S = model.seed_frames
                     trend = np.corrcoef(melody.gaussian_smooth(m.requested[S:], fps), melody.gaussian_smooth(m.melody[S:], fps))[0, 1]

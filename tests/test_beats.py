@@ -175,6 +175,9 @@ def test_warp_is_monotone_bounded_and_lands_beats():
     w = beatsync.pchip(tau, src, t)
     assert np.all(np.diff(w) >= -1e-12)                         # never runs backwards
     assert len(tau) - 2 >= 25                                   # most beats anchored
+    near = beatsync.warp_map(motion, music, 20.0, reach=0.05)
+    moved = np.abs(near[1] - near[0])[1:-1]
+    assert 0 < len(moved) < len(tau) - 2 and moved.max() < 0.05  # a short reach: fewer anchors, none far
 
 
 def test_step_patterns_follow_the_count_in_the_songs_meter():
@@ -239,3 +242,31 @@ def test_phase_channels_turn_once_per_beat_and_are_off_without_beats():
     assert np.allclose(ph[90], [0, 1], atol=1e-6)          # 0.5 s after the last: the last interval on
     assert np.allclose(np.hypot(ph[:, 0], ph[:, 1]), 1.0)
     assert not phase_channels([1.0], 50, fps).any() and phase_channels([1.0], 50, fps).shape == (50, 2)
+
+
+def test_steered_line_dips_on_each_step_and_keeps_its_level():
+    fps = 30.0
+    line = np.full(120, 2.0)
+    out = beatsync.steer(line, [1.0, 2.0, 3.0], fps)
+    d = beatsync.STEER_DEPTH
+    assert np.allclose(out[[30, 60, 90]], 2.0 * (1 - d)) and np.allclose(out[[45, 75]], 2.0 * (1 + d))
+    assert np.isclose(out[30:90].mean(), 2.0, atol=1e-3)
+    assert np.allclose(beatsync.steer(line, [1.0, 2.0, 3.0], fps, strength=0.5)[30], 2.0 * (1 - d / 2))
+    assert np.array_equal(beatsync.steer(line, [1.0, 2.0], fps, strength=0.0), line)
+    assert np.array_equal(beatsync.steer(line, [1.0], fps), line)       # one step: no spacing to follow
+
+
+def test_melody_take_is_steered_onto_the_beats_not_retimed(tiny_model):
+    """With a melody, Beat Sync changes what the control asks for and then only nudges the take's
+    timing: the user's line stays the requested one (melody r is measured against it)."""
+    fps = tiny_model.fps
+    grid = beats.grid(110.0, 12.0)
+    line = np.sin(np.arange(int(10 * fps)) / fps) + 2.0
+    off, on = (synth.generate("waltz", 10.0, seed=1, model=tiny_model, melody=line, beats=grid, beat_sync=s)[0]
+               for s in (0.0, 1.0))
+    assert on.info["beat_mode"] == "steered" and on.info["beat_pattern"] and "beat_mode" not in off.info
+    assert np.array_equal(on.requested, off.requested)
+    S = tiny_model.seed_frames
+    assert not np.allclose(on.local_rot[S + 10:], off.local_rot[S + 10:])
+    random = synth.generate("waltz", 10.0, seed=1, model=tiny_model, beats=grid, beat_sync=1.0)[0]
+    assert random.info["beat_mode"] == "re-timed"

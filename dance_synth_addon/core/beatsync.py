@@ -1,13 +1,20 @@
-"""Beat sync: a generated take time-warped so that its motion beats (the local minima of its joint
-speed, as Bailando's beat-alignment score reads them) land on the music's beats, within a bounded
-local tempo change. Poses are only re-timed (slerp between neighbouring frames), which lets a
-planted foot drift a little: synth locks the feet after the warp, not before it.
+"""Beat sync: motion beats (the local minima of the joint speed, as Bailando's beat-alignment
+score reads them) on the music's beats, in the style's count.
 
-The training dances are only weakly locked to their music's beats (DESIGN.md), so the model
-cannot learn it; the warp adds it after sampling. Where the motion beats may land: the style's own
-count (STEP_PATTERNS) when the song is in the style's meter and its downbeats are known, else every
-beat; or every other beat (from the downbeat), one per bar in 3/4, or every half beat, whichever
-is nearest the take's own step rate.
+A melody-driven take is steered while it is sampled (steer): the requested melody line dips a
+little on each step and rises between them, so the control itself asks for a step's slow moment
+on the beat. After sampling the take is re-timed (sync): a time warp that moves motion beats
+onto the nearest steps, within a bounded local tempo change (poses slerped between neighbouring
+frames; synth locks the feet after it). The warp shifts the dance against its control and scales
+its speed by the local tempo change, which costs melody r, while steering alone costs realism
+(FID_k), so a steered take is moved at most STEERED_REACH_S; a random take, with no melody to
+steer, by up to half a step (benchmarks/beats.py measures both).
+
+The training dances are only weakly locked to their music's beats (DESIGN.md), so the model does
+not step on the beat by itself. Where the steps land: the style's own count (STEP_PATTERNS) when
+the song is in the style's meter and its downbeats are known, else every beat; or every other
+beat (from the downbeat), one per bar in 3/4, or every half beat, whichever is nearest the take's
+own step rate.
 """
 import numpy as np
 
@@ -15,6 +22,9 @@ from . import melody, retime
 from .beats import as_beats
 
 MAX_STRETCH = 1.25        # local tempo change at most 25 % faster or slower
+STEER_DEPTH = 0.15        # steering: the requested level x (1 - depth) on a step, x (1 + depth) between
+STEERED_REACH = 0.2       # a steered take's motion beat moves at most this share of the step spacing ...
+STEERED_REACH_S = 0.12    # ... and at most this far (s)
 BEAT_SMOOTH_S = 5.0 / 60.0   # Bailando smooths the joint speed with sigma = 5 frames at 60 fps
 # style: (beats per bar, where in the bar a step lands (beats from the downbeat), the count's name)
 STEP_PATTERNS = {
@@ -48,6 +58,15 @@ def phase_channels(beat_times, n_frames, fps):
     phi = (t - b[i]) / (b[i + 1] - b[i])       # < 0 before the first beat, > 1 after the last
     out[:, 0], out[:, 1] = np.sin(2 * np.pi * phi), np.cos(2 * np.pi * phi)
     return out
+
+
+def steer(line, step_times, fps, strength=1.0):
+    """The requested melody line (T,) modulated once per step: x (1 - STEER_DEPTH * strength) on
+    each step time, x (1 + ...) halfway between, following the steps' own spacing (phase_channels);
+    unchanged with fewer than two steps. strength 0..1 (Beat Sync)."""
+    line = np.asarray(line, np.float64)
+    cos = phase_channels(step_times, len(line), fps)[:, 1]
+    return line * (1.0 - STEER_DEPTH * float(np.clip(strength, 0.0, 1.0)) * cos)
 
 
 def _in_bar(beats, places):
@@ -91,10 +110,10 @@ def target_beats(music_beats, motion_b, style=None, step_s=None):
     return best
 
 
-def warp_map(motion_b, music_b, duration, start=0.0, max_stretch=None):
+def warp_map(motion_b, music_b, duration, start=0.0, max_stretch=None, reach=None):
     """Anchors (out times, motion times), both increasing, from (0, 0) to (duration, duration): each
-    target beat after `start` takes the nearest unused motion beat within half a beat, dropped when
-    the local stretch would exceed max_stretch."""
+    target beat after `start` takes the nearest unused motion beat within `reach` s (default: half
+    the targets' spacing), dropped when the local stretch would exceed max_stretch."""
     max_stretch = MAX_STRETCH if max_stretch is None else max_stretch
     tau, src = [0.0, start], [0.0, start]
     if start <= 0:
@@ -102,11 +121,12 @@ def warp_map(motion_b, music_b, duration, start=0.0, max_stretch=None):
     mo = np.asarray(motion_b, np.float64)
     mb = np.asarray(music_b, np.float64)
     half = 0.5 * float(np.median(np.diff(mb))) if len(mb) > 1 else 0.25
+    reach = half if reach is None else min(float(reach), half)
     used = -np.inf
     for b in mb:
         if b <= start + 0.2 or b >= duration - 0.2:
             continue
-        c = mo[(mo > used) & (np.abs(mo - b) < half)]
+        c = mo[(mo > used) & (np.abs(mo - b) < reach)]
         if not len(c):
             continue
         a = float(c[np.argmin(np.abs(c - b))])
@@ -144,16 +164,23 @@ def pchip(x, y, xq):
 
 
 def sync(local_rot, root_pos, contacts, pos, fps, music_beats, strength=1.0, start_s=0.0, style=None,
-         targets=None):
+         steps=None):
     """A take (and its world positions, for its motion beats) re-timed onto music_beats
     (core.beats.Beats or beat times, s of take time) in the style's count (target_beats), or onto
-    targets = (times, name) when the take was sampled to step on those (the beat-phase input).
-    strength 0..1 scales the warp (0: unchanged). -> (rot, root, contacts, info)."""
+    steps = (times, name), the steps a steered take was sampled towards, moving its motion beats
+    at most STEERED_REACH of their spacing and STEERED_REACH_S. strength 0..1 scales the warp
+    (0: unchanged). -> (rot, root, contacts, info)."""
     T = local_rot.shape[0]
     duration = (T - 1) / fps
     mo = motion_beats(pos, fps)
-    targets, pattern = targets if targets is not None else target_beats(music_beats, mo, style)
-    tau, src = warp_map(mo, targets, duration, start=start_s)
+    reach = None
+    if steps is not None:
+        targets, pattern = steps
+        spacing = float(np.median(np.diff(targets))) if len(targets) > 1 else 0.5
+        reach = min(STEERED_REACH * spacing, STEERED_REACH_S)
+    else:
+        targets, pattern = target_beats(music_beats, mo, style)
+    tau, src = warp_map(mo, targets, duration, start=start_s, reach=reach)
     out_t = np.arange(T) / fps
     w = pchip(tau, src, out_t)
     w = np.where(out_t <= start_s, out_t, w)      # the seed frames keep their own time

@@ -161,7 +161,8 @@ def check_outputs(args, outputs, more_inputs=()):
 def summary(takes):
     return [{"name": m.name, "style": m.style, "seed": m.seed, "take": m.take + 1, "frames": m.frames,
              "fps": m.fps, "seconds": m.frames / m.fps, "melody_r": m.info.get("melody_r"),
-             "beat_pattern": m.info.get("beat_pattern"), "beat_anchors": m.info.get("beat_anchors"),
+             "beat_pattern": m.info.get("beat_pattern"), "beat_mode": m.info.get("beat_mode"),
+             "beat_anchors": m.info.get("beat_anchors"),
              "contact_fraction": m.contacts.mean(axis=0).tolist(),
              "root_height_range": [float(m.root_pos[:, 1].min()), float(m.root_pos[:, 1].max())]}
             for m in takes]

@@ -111,7 +111,9 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     seed_motion: None (seed clips from the training data, chosen by `seed`) or (seed_frames, D)
     feature frames (see seed_from_motion).
     beats: the music's core.beats.Beats (or beat times alone), s from the take's start, for
-    settings.beat_sync; with the downbeats known the steps follow the style's count (core.beatsync).
+    settings.beat_sync: a melody-driven take is steered onto the steps while sampled and nudged
+    onto them after, a random one re-timed (core.beatsync); with the downbeats known the steps
+    follow the style's count.
     take: None for takes 1..`takes`, or one take number: that take alone, the same dance as in
     the batch. Each take has its own random stream (seed, take number) and runs alone (batch 1)
     with one BLAS thread (core.blas), so its floats do not depend on the batch, on which other
@@ -137,16 +139,20 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     target = requested_line(model, style, melody, T, st.melody_source) if melody is not None else None
     beats = beats_mod.as_beats(beats)
     steps = phase = None
-    if target is not None and model.beat_phase and beats is not None and st.beat_sync > 0 and len(beats.times) >= 2:
-        # weights with the beat-phase input are told where the steps go, in the style's count
+    followed = target
+    if target is not None and beats is not None and st.beat_sync > 0 and len(beats.times) >= 2:
+        # the steps in the style's count: the control asks for them (steer); weights with the
+        # beat-phase input are also told the phase
         steps = beatsync.target_beats(beats, None, style, step_s=model.step_interval.get(style, STEP_S))
-        phase = beatsync.phase_channels(steps[0], T, model.fps)
+        followed = beatsync.steer(target, steps[0], model.fps, st.beat_sync)
+        if model.beat_phase:
+            phase = beatsync.phase_channels(steps[0], T, model.fps)
     out = []
     with blas.pinned(1):
         for i, k in enumerate(numbers):
             rng = np.random.default_rng([seed, k])
             X = _seeded_frames(model, style, T, seed_motion, rng)
-            frames = sample_frames(model, style, X, None if target is None else [target], [rng], st,
+            frames = sample_frames(model, style, X, None if target is None else [followed], [rng], st,
                                    name=f"take {k + 1}", phases=None if phase is None else [phase])
             for frac in frames:
                 yield (i + frac) / len(numbers)
@@ -168,7 +174,8 @@ def _seeded_frames(model, style, T, seed_motion, rng):
 
 
 def _motion(model, style, seed, k, X, target, st, beats=None, steps=None):
-    """Normalised frames (T, D) of take k -> Motion (decoded, jitter-filtered, seam inertialized, beat-synced, kept on
+    """Normalised frames (T, D) of take k -> Motion (decoded, jitter-filtered, seam inertialized, re-timed onto
+    the beats (steps: the steps a steered take was sampled towards), kept on
     its style's stage (core.stage), feet locked, melody line measured).
     Non-finite frames (weights that blow up) are an error, never a file full of nan."""
     check_finite(model, X, f"take {k + 1}")
@@ -184,11 +191,12 @@ def _motion(model, style, seed, k, X, target, st, beats=None, steps=None):
     rot, root = seam.inertialize(rot, root, model.seed_frames, model.fps)     # no pop at the seed's end
     beats = beats_mod.as_beats(beats)
     if beats is not None and st.beat_sync > 0 and len(beats.times) >= 2:
+        # re-timed onto the beats: a steered take (steps) only nudged, a random one by up to half a step
         pos = skeleton.fk(model.skel, rot, root)[0]
         rot, root, contacts, sync_info = beatsync.sync(rot, root, contacts, pos, model.fps, beats, st.beat_sync,
                                                        start_s=model.seed_frames / model.fps, style=style,
-                                                       targets=steps)
-        info.update(sync_info)
+                                                       steps=steps)
+        info.update(sync_info, beat_mode="re-timed" if steps is None else "steered")
     if st.keep_on_stage:
         root = stage.keep_on_stage(root, model.fps, model.stage_radius.get(style))
     if st.foot_lock:        # after the re-timing and the stage: the feet are pinned where they end up
