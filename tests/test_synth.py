@@ -210,7 +210,9 @@ def test_cancel_and_progress(tiny_model):
         synth.generate("salsa", 10.0, model=tiny_model, cancel=lambda: True)
 
 
-def test_two_bone_ik_reaches_target():
+def test_leg_ik_reaches_target_bending_the_knee_about_its_hinge_only():
+    """footlock's IK puts the ankle on reachable targets; the knee turns about its hinge (the
+    knee frame's -X) and nothing else, so the shin never twists or swings sideways off the thigh."""
     rng = np.random.default_rng(0)
     skel = Skeleton.default()
     J = len(skel.names)
@@ -221,12 +223,27 @@ def test_two_bone_ik_reaches_target():
     i = skel.index
     h, k, a = i["LeftUpLeg"], i["LeftLeg"], i["LeftFoot"]
     target = pos[:, a] + rng.normal(0, 0.05, (T, 3))
-    a_lr, b_lr = footlock.two_bone_ik(pos[:, h], pos[:, k], pos[:, a], target, grot[:, h], grot[:, k], rot[:, h], rot[:, k])
-    rot2 = rot.copy()
-    rot2[:, h], rot2[:, k] = a_lr, b_lr
-    p2, _ = fk(skel, rot2, root)
-    reach = np.linalg.norm(target - pos[:, h], axis=-1) < 0.86 - 1e-3
-    assert np.abs(p2[reach, a] - target[reach]).max() < 1e-6
+    hinge = quat.rotate(grot[:, k], np.broadcast_to([-1.0, 0.0, 0.0], (T, 3)))
+    rot2, pos2, grot2 = rot.copy(), pos.copy(), grot.copy()
+    footlock._reach(skel, rot2, pos2, grot2, (h, k, a), target, np.ones(T, bool), hinge)
+    p2, g2 = fk(skel, rot2, root)
+    assert np.allclose(p2, pos2) and np.allclose(np.abs(np.sum(g2 * grot2, -1)), 1.0)    # state kept in step
+    # reachable by turning about the hinge: u . w(theta) spans P +- |(Q, R)| (footlock.hinge_ik)
+    u, w = pos[:, h] - pos[:, k], pos[:, a] - pos[:, k]
+    hn = hinge / np.linalg.norm(hinge, axis=-1, keepdims=True)
+    P = np.sum(u * hn, -1) * np.sum(w * hn, -1)
+    M = np.sqrt(np.maximum(np.sum(u * u, -1) - np.sum(u * hn, -1) ** 2, 0) * np.maximum(np.sum(w * w, -1) - np.sum(w * hn, -1) ** 2, 0))
+    d2 = np.sum(u * u, -1) + np.sum(w * w, -1) - 2 * P
+    dist = np.linalg.norm(target - pos[:, h], axis=-1)
+    reach = (dist > np.sqrt(np.maximum(d2 - 2 * M, 0)) + 1e-3) & (dist < np.sqrt(d2 + 2 * M) - 1e-3)
+    assert reach.sum() > 20 and np.abs(p2[reach, a] - target[reach]).max() < 1e-6
+    assert np.allclose(np.abs(np.sum(g2[:, a] * grot[:, a], -1)), 1.0)                 # the foot keeps its turn
+    change = quat.mul(rot2[:, k], quat.inv(rot[:, k]))       # in the thigh's frame (old frame)
+    axis_thigh = quat.rotate(quat.inv(grot[:, h]), hinge)
+    v = change[:, 1:] / np.maximum(np.linalg.norm(change[:, 1:], axis=-1, keepdims=True), 1e-12)
+    turned = np.linalg.norm(change[:, 1:], axis=-1) > 1e-6
+    assert turned.sum() > 30
+    assert np.allclose(np.abs(np.sum(v * axis_thigh, -1))[turned], 1.0, atol=1e-6)
 
 
 def standing(T):

@@ -2,6 +2,8 @@
 blended in and out so the pinned stretches join the free motion without pops. Also keeps the
 ankles above the floor. Works on one take: local_rot (T, J, 4), root_pos (T, 3).
 """
+import math
+
 import numpy as np
 
 from . import quat
@@ -14,39 +16,72 @@ SWING_CLEARANCE = 0.025    # m: a swinging foot's toes stay this far over the fl
 LIFT_PASSES = 3
 
 
-def two_bone_ik(a, b, c, t, a_gr, b_gr, a_lr, b_lr, hinge=None, eps=1e-4):
-    """Rotate the chain a-b-c (hip, knee, ankle) so c reaches t. Arrays (N, 3) / (N, 4).
+def hinge_ik(a, b, c, t, hinge, eps=1e-4):
+    """The knee turns of the chain a-b-c (hip, knee, ankle; (N, 3)) about its hinge (N, 3 world
+    axes) that bring the hip-ankle distance to |t - a| (clipped to the reachable): both solutions,
+    (theta (N, 2), the bend each gives (N, 2)), the bend being the signed angle from the thigh to
+    the shin about the hinge. The knee bends about its own hinge only, never sideways; the thigh
+    then turns the ankle onto t (hinge_ik_apply)."""
+    h = hinge / np.maximum(np.linalg.norm(hinge, axis=-1, keepdims=True), 1e-12)
+    u, w = a - b, c - b
+    w_par = np.sum(w * h, axis=-1, keepdims=True) * h
+    w_perp = w - w_par
+    w_side = np.cross(h, w_perp)
+    P, Q, R = (np.sum(u * x, axis=-1) for x in (w_par, w_perp, w_side))
+    lu, lw = np.linalg.norm(u, axis=-1), np.linalg.norm(w, axis=-1)
+    L = np.clip(np.linalg.norm(t - a, axis=-1), eps, lu + lw - eps)
+    K = 0.5 * (lu ** 2 + lw ** 2 - L ** 2)        # u . w(theta) that gives the distance L
+    M = np.maximum(np.hypot(Q, R), 1e-12)
+    phi = np.arctan2(R, Q)
+    gamma = np.arccos(np.clip((K - P) / M, -1.0, 1.0))
+    theta = np.stack([phi + gamma, phi - gamma], axis=-1)
+    theta = np.arctan2(np.sin(theta), np.cos(theta))
+    bends = []
+    for k in range(2):
+        ct, st = np.cos(theta[:, k])[:, None], np.sin(theta[:, k])[:, None]
+        shin = w_par + ct * w_perp + st * w_side
+        bends.append(np.arctan2(np.sum(h * np.cross(-u, shin), axis=-1), np.sum(-u * shin, axis=-1)))
+    return theta, np.stack(bends, axis=-1)
 
-    a_gr/b_gr world rotations of a and b, a_lr/b_lr their local rotations; hinge (N, 3) is the
-    bend axis to use where the limb is straight (cross(c - a, b - a) of a correctly bent limb).
-    Returns new a_lr, b_lr.
-    """
-    def n(v):
-        return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
 
-    def angle(u, v):
-        return np.arccos(np.clip(np.sum(n(u) * n(v), axis=-1), -1.0, 1.0))
+def _input_bend(a, b, c, hinge):
+    h = hinge / np.maximum(np.linalg.norm(hinge, axis=-1, keepdims=True), 1e-12)
+    return np.arctan2(np.sum(h * np.cross(b - a, c - b), axis=-1), np.sum((b - a) * (c - b), axis=-1))
 
-    lab = np.linalg.norm(b - a, axis=-1)
-    lcb = np.linalg.norm(b - c, axis=-1)
-    lat = np.clip(np.linalg.norm(t - a, axis=-1), eps, lab + lcb - eps)
-    ac_ab_0 = angle(c - a, b - a)
-    ba_bc_0 = angle(a - b, c - b)
-    ac_at_0 = angle(c - a, t - a)
-    ac_ab_1 = np.arccos(np.clip((lcb ** 2 - lab ** 2 - lat ** 2) / (-2 * lab * lat), -1.0, 1.0))
-    ba_bc_1 = np.arccos(np.clip((lat ** 2 - lab ** 2 - lcb ** 2) / (-2 * lab * lcb), -1.0, 1.0))
-    axis0 = quat.cross(c - a, b - a)
-    if hinge is not None:  # straight limb: the bend plane is undefined, use the joint's hinge
-        w = np.clip(np.linalg.norm(axis0, axis=-1, keepdims=True) / (1e-2 * lab[:, None] * lcb[:, None]), 0, 1)
-        axis0 = w * n(axis0) + (1 - w) * n(hinge)
-    axis0 = n(axis0)
-    axis1 = quat.cross(c - a, t - a)
-    # already on target: any axis works, the angle is zero
-    axis1 = np.where(np.linalg.norm(axis1, axis=-1, keepdims=True) < 1e-9, axis0, n(axis1))
-    r0 = quat.from_axis_angle(quat.rotate(quat.inv(a_gr), axis0), ac_ab_1 - ac_ab_0)
-    r1 = quat.from_axis_angle(quat.rotate(quat.inv(b_gr), axis0), ba_bc_1 - ba_bc_0)
-    r2 = quat.from_axis_angle(quat.rotate(quat.inv(a_gr), axis1), ac_at_0)
-    return quat.normalize(quat.mul(a_lr, quat.mul(r2, r0))), quat.normalize(quat.mul(b_lr, r1))
+
+def _wrap(x):
+    return (x + math.pi) % (2 * math.pi) - math.pi
+
+
+def knee_turns(a, b, c, goal, hinge, need):
+    """(T,) knee turn about the hinge per frame (0 where the leg is left as it is), choosing of
+    hinge_ik's two solutions the one whose bend is nearest the last frame's. (Two-bone IK in the
+    leg's own bend plane keeps the input's side; where the input's knee is near straight while
+    the ankle is pinned far from where the input put it, that plane and side swing with the
+    input's small bend, and the IK's whole bend with them: measured 40 degrees one way, 44 the
+    other in the next frame, rumba.) After a pin, a knee left on the other solution stays on it
+    (IK onto its own ankle) until the input's own bend is the nearer."""
+    theta, bends = hinge_ik(a, b, c, goal, hinge)
+    theta_own, bends_own = hinge_ik(a, b, c, c, hinge)
+    in_bend = _input_bend(a, b, c, hinge)
+    out = np.zeros(len(a))
+    prev, tail = float(in_bend[0]), False
+    th, bd, tho, bdo = theta.tolist(), bends.tolist(), theta_own.tolist(), bends_own.tolist()
+    for t, (nt, bi) in enumerate(zip(need.tolist(), in_bend.tolist())):
+        if nt:
+            (t0, t1), (b0, b1) = th[t], bd[t]
+            out[t], prev = (t0, b0) if abs(_wrap(b0 - prev)) <= abs(_wrap(b1 - prev)) else (t1, b1)
+            tail = abs(_wrap(prev - bi)) > 1e-3
+        elif tail:      # the solution onto its own ankle that is not the zero turn
+            (t0, t1), (b0, b1) = tho[t], bdo[t]
+            other = (t1, b1) if abs(t0) < abs(t1) else (t0, b0)
+            if abs(_wrap(other[1] - prev)) < abs(_wrap(bi - prev)):
+                out[t], prev = other
+            else:
+                tail, prev = False, bi
+        else:
+            prev = bi
+    return out
 
 
 def contact_segments(c, min_len=MIN_CONTACT_FRAMES, max_gap=MAX_GAP_FRAMES):
@@ -171,19 +206,34 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
 
 
 def _reach(skel, rot, pos, grot, leg, goal, need, hinge=None):
-    """Two-bone IK of leg (hip, knee, ankle) onto goal where `need`, the foot keeping its world
-    orientation (so the toes stay where they were); rot, pos, grot updated in place."""
+    """IK of leg (hip, knee, ankle) onto goal where `need`: the knee turned about its hinge
+    (knee_turns), then the thigh by the least rotation that points the leg at the goal, the foot
+    keeping its world orientation (so the toes stay where they were); rot, pos, grot updated in
+    place."""
     hip, knee, ankle = leg
-    T = rot.shape[0]
-    ankle_world = grot[:, ankle].copy()
     if hinge is None:   # the dance skeleton's knees bend about -X of the knee frame
-        hinge = quat.rotate(grot[:, knee], np.broadcast_to([-1.0, 0.0, 0.0], (T, 3)))
-    a_lr, b_lr = two_bone_ik(pos[:, hip], pos[:, knee], pos[:, ankle], goal,
-                             grot[:, hip], grot[:, knee], rot[:, hip], rot[:, knee], hinge)
-    rot[need, hip] = a_lr[need]
-    rot[need, knee] = b_lr[need]
+        hinge = quat.rotate(grot[:, knee], np.broadcast_to([-1.0, 0.0, 0.0], pos[:, knee].shape))
+    a, b, c = pos[:, hip], pos[:, knee], pos[:, ankle]
+    turn = knee_turns(a, b, c, goal, hinge, need)
+    act = need | (turn != 0.0)
+    if not np.any(act):
+        return
+    ankle_world = grot[:, ankle].copy()
+    h = hinge[act] / np.maximum(np.linalg.norm(hinge[act], axis=-1, keepdims=True), 1e-12)
+    q_knee = quat.from_axis_angle(h, turn[act])
+    c_new = b[act] + quat.rotate(q_knee, c[act] - b[act])
+    g = np.where(need[act, None], goal[act], c[act])
+    q_hip = quat.between(c_new - a[act], g - a[act])
+    hip_world = quat.mul(q_hip, grot[act, hip])
+    knee_world = quat.mul(q_hip, quat.mul(q_knee, grot[act, knee]))
+    parent = skel.parents[hip]
+    p_world = grot[act, parent] if parent >= 0 else np.broadcast_to([1.0, 0.0, 0.0, 0.0], hip_world.shape)
+    rot[act, hip] = quat.normalize(quat.mul(quat.inv(p_world), hip_world))
+    # the knee's parent (the thigh, or a bone between) turns with the thigh
+    knee_parent = quat.mul(q_hip, grot[act, skel.parents[knee]])
+    rot[act, knee] = quat.normalize(quat.mul(quat.inv(knee_parent), knee_world))
     fk_update(skel, rot, pos, grot, hip)
-    rot[need, ankle] = quat.mul(quat.inv(grot[need, skel.parents[ankle]]), ankle_world[need])
+    rot[act, ankle] = quat.mul(quat.inv(grot[act, skel.parents[ankle]]), ankle_world[act])
     fk_update(skel, rot, pos, grot, hip)
 
 
