@@ -118,16 +118,16 @@ def main():
                                        beats=b, beat_sync=sync)[0]
                     pos, grot = skeleton.fk(skel, m.local_rot, m.root_pos)
                     mb = beatsync.motion_beats(pos, fps)
-                    music = b.times[b.times > model.seed_frames / fps]
+                    music = b.times[b.times > m.lead_in / fps]
                     shift = rng.uniform(0.25, 0.75) * 60.0 / b.tempo
                     off = music + shift
                     # the steps Beat Sync steers onto (the same for the take with it off)
                     count, count_name = beatsync.target_beats(b, None, style,
                                                               step_s=model.step_interval.get(style, synth.STEP_S))
-                    count = count[count > model.seed_frames / fps]
+                    count = count[count > m.lead_in / fps]
                     names.append(count_name)
-                    k = np.array(E.kinetic_windows(pos[model.seed_frames:], fps))
-                    S = model.seed_frames
+                    k = np.array(E.kinetic_windows(pos[m.lead_in:], fps))
+                    S = m.lead_in
                     trend = np.corrcoef(melody.gaussian_smooth(m.requested[S:], fps), melody.gaussian_smooth(m.melody[S:], fps))[0, 1]
                     vals.append([bas(mb, music), bas(mb, off), E.rhythm_hit_rate(mb, music), m.info.get("melody_r", np.nan), trend,
                                  E.rhythm_hit_rate(mb, count), E.rhythm_hit_rate(mb, count + shift),

@@ -24,9 +24,8 @@ def r_of(model, style, curve, takes, gain, noise_follow=None, seed=0, temperatur
     curve itself (before its mapping onto the style) vs the produced line."""
     ms = synth.generate(style, len(curve) / model.fps, seed=seed, takes=takes, melody=curve, model=model,
                         temperature=temperature, control_gain=gain, noise_follow=noise_follow, melody_source=source)
-    S = model.seed_frames
-    rs = [np.corrcoef(m.requested[S:], m.melody[S:])[0, 1] for m in ms]
-    raw = [np.corrcoef(curve[S:len(m.melody)], m.melody[S:])[0, 1] for m in ms]
+    rs = [np.corrcoef(m.requested[m.lead_in:], m.melody[m.lead_in:])[0, 1] for m in ms]
+    raw = [np.corrcoef(curve[m.lead_in:len(m.melody)], m.melody[m.lead_in:])[0, 1] for m in ms]
     return float(np.mean(rs)), float(np.min(rs)), float(np.mean(raw))
 
 
@@ -101,7 +100,7 @@ def main():
     except Exception as e:  # noqa: BLE001 - the data folder is optional here
         print(f"(validation curves skipped: {e})")
     print(f"melody consistency: Pearson r(requested, generated melody line), {a.seconds:g} s, {a.takes} takes each, "
-          f"after the {model.seed_frames} seed frames\n")
+          "over the take (a continuation's seed frames excluded)\n")
     print("gain 0 is the paper's open-loop trend signal; a gain > 0 closes the loop on the take's own level (the error plus its leaky integral) "
           "and sets the sampling spread from the same error (core.control.ControlLoop); 'spread fixed' is that gain with "
           "the level feedback only\n")

@@ -33,7 +33,7 @@ def main():
     pos, _ = fk(m.skeleton, m.local_rot, m.root_pos)
     fig = plt.figure(figsize=(16, 9))
     n = 10
-    frames = np.linspace(model.seed_frames, m.frames - 1, n).astype(int)
+    frames = np.linspace(m.lead_in, m.frames - 1, n).astype(int)
     for k, f in enumerate(frames):
         ax = fig.add_subplot(3, n, k + 1)
         p = pos[f] - pos[f, 0] * np.array([1, 0, 1])
@@ -53,7 +53,7 @@ def main():
     ax = fig.add_subplot(3, 1, 2)
     ax.plot(t, m.requested, label="requested (music melody line, scaled to the style)")
     ax.plot(t, m.melody, label="generated dance's melody line")
-    S = model.seed_frames
+    S = m.lead_in
     r = np.corrcoef(m.requested[S:], m.melody[S:])[0, 1]
     ax.set_title(f"{a.style}, seed {a.seed}: melody consistency r = {r:.2f}")
     ax.set_ylabel("sum of key-joint speeds (m/s)")

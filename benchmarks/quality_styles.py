@@ -75,14 +75,14 @@ def main():
                 m = synth.generate(style, args.seconds, seed=seed, model=model, melody=line,
                                    melody_source=src or "curve")[0]
                 pos, grot = skeleton.fk(skel, m.local_rot, m.root_pos)
-                k = np.array(E.kinetic_windows(pos[model.seed_frames:], fps))
+                k = np.array(E.kinetic_windows(pos[m.lead_in:], fps))
                 per_seed.append({"fid_k": E.frechet(k, ref) / unit,
                                  "skate": skating(skel, pos, grot, fps) / real_skate,
                                  "slide": E.support_slide(skel, pos, grot, fps) / real_slide,
                                  "seam": E.seam_ratio(pos, fps, SEAM_S),
                                  "below": float(np.mean(lowest_foot(skel, pos, grot) < -BELOW_M)),
                                  "travel": travel(pos, fps),
-                                 "jitter": dejitter.jitter_share(pos[model.seed_frames:], fps) / real_jitter})
+                                 "jitter": dejitter.jitter_share(pos[m.lead_in:], fps) / real_jitter})
             res[mode] = per_seed
         rows.append((style, res))
         print(style, "done", flush=True)

@@ -141,15 +141,13 @@ def test_energy_guard_widens_under_the_style_floor_and_narrows_over_its_ceiling(
 
 
 def test_random_mode_guard_spread_reaches_the_sampling(tiny_model, monkeypatch):
-    """Same seed, guard never acting (floor out of reach) vs always at its widest: the seed frames
-    agree, the sampled frames do not, and stay finite."""
+    """Same seed, guard never acting (floor out of reach) vs always at its widest: the takes
+    differ and stay finite."""
     monkeypatch.setattr(control, "GUARD_FLOOR_STD", 1e9)
     b = synth.generate(tiny_model.styles[0], 3.0, seed=4, model=tiny_model, foot_lock=False)[0]
     monkeypatch.setattr(control, "GUARD_FLOOR_STD", -1e9)     # every frame under the floor: widest spread
     c = synth.generate(tiny_model.styles[0], 3.0, seed=4, model=tiny_model, foot_lock=False)[0]
-    S = tiny_model.seed_frames
-    assert np.array_equal(b.local_rot[:S], c.local_rot[:S])
-    assert not np.allclose(b.local_rot[S + 1:], c.local_rot[S + 1:])
+    assert not np.allclose(b.local_rot, c.local_rot)
     assert np.all(np.isfinite(c.local_rot))
 
 
@@ -540,3 +538,23 @@ def test_pin_ramps_ease_in_and_out_without_a_kink():
     assert ease[0] == 0 and ease[-1] == 1 and np.all(d > 0)
     assert d[0] < d[len(d) // 2] and d[-1] < d[len(d) // 2]
     assert np.allclose(w[24:24 + footlock.BLEND_FRAMES + 2], ease[::-1])     # out as in, mirrored
+
+
+def test_fresh_take_starts_after_its_seed_clip_and_a_continuation_with_its_seed(tiny_model):
+    """A take from a training seed clip holds neither the clip nor the hand-off from it: it is as
+    long as asked, starts over the origin, and none of its frames is a clip frame. A take from a
+    seed motion (Continue) begins with that motion."""
+    from dance_synth_addon.core import features
+    fps, S = tiny_model.fps, tiny_model.seed_frames
+    m = synth.generate("waltz", 4.0, seed=5, model=tiny_model)[0]
+    assert m.frames == int(round(4.0 * fps)) and m.lead_in == 0
+    assert np.allclose(m.root_pos[0, [0, 2]], 0.0)
+    clips = tiny_model.seed_clips("waltz").astype(np.float64)
+    clip_rot = np.concatenate([features.decode(tiny_model.skel, c)[0] for c in clips])
+    same = np.abs(np.sum(m.local_rot[:, None] * clip_rot[None], -1)) > 1 - 1e-9      # (T, clips x S, J)
+    assert not same.all(axis=-1).any()
+    seed = clips[0].astype(np.float32)
+    c = synth.generate("waltz", 4.0, seed=5, model=tiny_model, seed_motion=seed, foot_lock=False, dejitter=False)[0]
+    assert c.frames == int(round(4.0 * fps)) and c.lead_in == S
+    d_rot = features.decode(tiny_model.skel, seed.astype(np.float64))[0]
+    assert np.allclose(np.abs(np.sum(c.local_rot[:S] * d_rot, -1)), 1.0, atol=1e-5)

@@ -129,8 +129,9 @@ def melody_line(skel, pos, fps):
 
 
 def seam_ratio(pos, fps, first_s=1.5):
-    """The fastest joint speed in a take's first first_s seconds (its seed clip and the hand-off)
-    over the 99th percentile of the fastest joint's speed after them (above 1.5: a pop)."""
+    """The fastest joint speed in a take's first first_s seconds (where a take seeded with a clip
+    hands off from it) over the 99th percentile of the fastest joint's speed after them (above
+    1.5: a pop)."""
     v = (np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps).max(1)
     k = int(first_s * fps)
     return float(v[:k].max() / max(np.percentile(v[k:], 99), 1e-9))

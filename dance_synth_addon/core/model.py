@@ -14,7 +14,8 @@ from .tclstm import TCLSTM
 @dataclass
 class Motion:
     """One take. local_rot (T, J, 4) quaternions (w, x, y, z), root_pos (T, 3) metres (Y-up,
-    core's frame), contacts (T, 2) 0/1, produced dance melody line (T,) in m/s."""
+    core's frame), contacts (T, 2) 0/1, produced dance melody line (T,) in m/s. lead_in: its
+    first frames that are the given seed motion (a continuation's), 0 for a fresh take."""
     skeleton: Skeleton
     local_rot: np.ndarray
     root_pos: np.ndarray
@@ -26,6 +27,7 @@ class Motion:
     melody: np.ndarray
     requested: np.ndarray = None
     info: dict = field(default_factory=dict)
+    lead_in: int = 0
 
     @property
     def frames(self):

@@ -41,6 +41,7 @@ def _check_params(model, style, seconds, takes, temperature):
 
 
 MELODY_SOURCES = ("curve", "music")
+WARMUP_S = 0.5                 # a fresh take starts this long after its seed clip (see generate_steps)
 STEP_S = 0.75                  # a style's step interval when its weights do not state it (data: 0.6-1.0 s)
 
 
@@ -109,7 +110,11 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     drawn melody line), mapped onto the style's melody range as settings.melody_source says
     (see requested_line).
     seed_motion: None (seed clips from the training data, chosen by `seed`) or (seed_frames, D)
-    feature frames (see seed_from_motion).
+    feature frames (see seed_from_motion). A take from a seed clip starts WARMUP_S after it:
+    the clip (a training dance) and the model's hand-off from it are sampled but not part of the
+    take (measured: with the clip in, the first 1.5 s of a take were up to 2.0x its 99th percentile
+    of joint speed, modern; without the clip and 0.5 s after it 1.3x at most). A take from a
+    seed motion (a continuation) begins with those frames (Motion.lead_in).
     beats: the music's core.beats.Beats (or beat times alone), s from the take's start, for
     settings.beat_sync: a melody-driven take is steered onto the steps while sampled and nudged
     onto them after, a random one re-timed (core.beatsync); with the downbeats known the steps
@@ -137,26 +142,31 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     elif model.seed_clips(style) is None:
         raise InputError(f"the weights carry no seed clips for {style!r}; pass a seed motion")
     target = requested_line(model, style, melody, T, st.melody_source) if melody is not None else None
+    # sampled: the seed, then (from a seed clip) the warm-up, then the take; the melody line held
+    # at its first value and the beats shifted over what comes before the take
+    lead = model.seed_frames + int(round(WARMUP_S * model.fps)) if seed_motion is None else 0
+    followed = None if target is None else np.concatenate([np.full(lead, target[0]), target])
     beats = beats_mod.as_beats(beats)
+    if beats is not None and lead:
+        beats = beats.shifted(-lead / model.fps)
     steps = phase = None
-    followed = target
     if target is not None and beats is not None and st.beat_sync > 0 and len(beats.times) >= 2:
         # the steps in the style's count: the control asks for them (steer); weights with the
         # beat-phase input are also told the phase
         steps = beatsync.target_beats(beats, None, style, step_s=model.step_interval.get(style, STEP_S))
-        followed = beatsync.steer(target, steps[0], model.fps, st.beat_sync)
+        followed = beatsync.steer(followed, steps[0], model.fps, st.beat_sync)
         if model.beat_phase:
-            phase = beatsync.phase_channels(steps[0], T, model.fps)
+            phase = beatsync.phase_channels(steps[0], T + lead, model.fps)
     out = []
     with blas.pinned(1):
         for i, k in enumerate(numbers):
             rng = np.random.default_rng([seed, k])
-            X = _seeded_frames(model, style, T, seed_motion, rng)
+            X = _seeded_frames(model, style, T + lead, seed_motion, rng)
             frames = sample_frames(model, style, X, None if target is None else [followed], [rng], st,
                                    name=f"take {k + 1}", phases=None if phase is None else [phase])
             for frac in frames:
                 yield (i + frac) / len(numbers)
-            out.append(_motion(model, style, seed, k, X[0], target, st, beats, steps))
+            out.append(_motion(model, style, seed, k, X[0], target, st, beats, steps, lead))
     return out
 
 
@@ -173,11 +183,12 @@ def _seeded_frames(model, style, T, seed_motion, rng):
     return X
 
 
-def _motion(model, style, seed, k, X, target, st, beats=None, steps=None):
+def _motion(model, style, seed, k, X, target, st, beats=None, steps=None, lead=0):
     """Normalised frames (T, D) of take k -> Motion (decoded, jitter-filtered, seam inertialized, re-timed onto
-    the beats (steps: the steps a steered take was sampled towards), kept on
-    its style's stage (core.stage), feet locked, melody line measured).
-    Non-finite frames (weights that blow up) are an error, never a file full of nan."""
+    the beats (steps: the steps a steered take was sampled towards), its first `lead` frames cut
+    and its start put over the origin, kept on its style's stage (core.stage), feet locked,
+    melody line measured). Non-finite frames (weights that blow up) are an error, never a file
+    full of nan."""
     check_finite(model, X, f"take {k + 1}")
     feats = X.astype(np.float64) * model.std + model.mean
     rot, root, contacts = features.decode(model.skel, feats)
@@ -197,12 +208,15 @@ def _motion(model, style, seed, k, X, target, st, beats=None, steps=None):
                                                        start_s=model.seed_frames / model.fps, style=style,
                                                        steps=steps)
         info.update(sync_info, beat_mode="re-timed" if steps is None else "steered")
+    if lead:
+        rot, root, contacts = rot[lead:], root[lead:].copy(), contacts[lead:]
+        root[:, [0, 2]] -= root[0, [0, 2]]
     if st.keep_on_stage:
         root = stage.keep_on_stage(root, model.fps, model.stage_radius.get(style))
     if st.foot_lock:        # after the re-timing and the stage: the feet are pinned where they end up
         rot = footlock.lock_feet(model.skel, rot, root, contacts)
     line = melody_mod.motion_melody_line(model.skel, rot, root, model.fps)
-    S = model.seed_frames
+    S = 0 if lead else model.seed_frames
     if target is not None and np.std(target[S:]) > 1e-9 and np.std(line[S:]) > 1e-9:
         info["melody_r"] = float(np.corrcoef(target[S:], line[S:])[0, 1])
-    return Motion(model.skel, rot, root, contacts, model.fps, style, seed, k, line, target, info)
+    return Motion(model.skel, rot, root, contacts, model.fps, style, seed, k, line, target, info, lead_in=S)
