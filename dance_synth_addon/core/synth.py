@@ -150,7 +150,7 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     if beats is not None and lead:
         beats = beats.shifted(-lead / model.fps)
     steps = phase = None
-    if target is not None and beats is not None and st.beat_sync > 0 and len(beats.times) >= 2:
+    if target is not None and _syncing(beats, st):
         # the steps in the style's count: the control asks for them (steer); weights with the
         # beat-phase input are also told the phase
         steps = beatsync.target_beats(beats, None, style, step_s=model.step_interval.get(style, STEP_S))
@@ -168,6 +168,11 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
                 yield (i + frac) / len(numbers)
             out.append(_motion(model, style, seed, k, X[0], target, st, beats, steps, lead))
     return out
+
+
+def _syncing(beats, st):
+    """Beat Sync is on and has beats to sync to (core.beats.Beats or None)."""
+    return beats is not None and st.beat_sync > 0 and len(beats.times) >= 2
 
 
 def _seeded_frames(model, style, T, seed_motion, rng):
@@ -201,7 +206,7 @@ def _motion(model, style, seed, k, X, target, st, beats=None, steps=None, lead=0
                                                             model.jitter_share[style])
     rot, root = seam.inertialize(rot, root, model.seed_frames, model.fps)     # no pop at the seed's end
     beats = beats_mod.as_beats(beats)
-    if beats is not None and st.beat_sync > 0 and len(beats.times) >= 2:
+    if _syncing(beats, st):
         # re-timed onto the beats: a steered take (steps) only nudged, a random one by up to half a step
         pos = skeleton.fk(model.skel, rot, root)[0]
         rot, root, contacts, sync_info = beatsync.sync(rot, root, contacts, pos, model.fps, beats, st.beat_sync,
