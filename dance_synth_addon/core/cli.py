@@ -33,7 +33,7 @@ def add_generate_args(p):
     p.add_argument("--free-travel", action="store_true",
                    help="let the dance travel beyond the floor area its style's dances use (core/stage.py)")
     p.add_argument("--beat-sync", type=float, default=None,
-                   help="0..1: re-time the dance so its steps land on the music's beats (default 1 with --audio or "
+                   help="0..1: put the dance's steps on the music's beats (default 1 with --audio or "
                         "--midi, else 0; with --melody it needs --tempo)")
     p.add_argument("--tempo", type=float, default=None, help="BPM of a steady beat grid for a --melody curve")
     p.add_argument("--weights", help="a weights file (default: the bundled one)")
