@@ -226,7 +226,7 @@ def test_leg_ik_reaches_target_bending_the_knee_about_its_hinge_only():
     footlock._reach(skel, rot2, pos2, grot2, (h, k, a), target, np.ones(T, bool), hinge)
     p2, g2 = fk(skel, rot2, root)
     assert np.allclose(p2, pos2) and np.allclose(np.abs(np.sum(g2 * grot2, -1)), 1.0)    # state kept in step
-    # reachable by turning about the hinge: u . w(theta) spans P +- |(Q, R)| (footlock.hinge_ik)
+    # reachable by turning about the hinge: u . w(theta) spans P +- |(Q, R)| (footlock.HingeLeg.solve)
     u, w = pos[:, h] - pos[:, k], pos[:, a] - pos[:, k]
     hn = hinge / np.linalg.norm(hinge, axis=-1, keepdims=True)
     P = np.sum(u * hn, -1) * np.sum(w * hn, -1)

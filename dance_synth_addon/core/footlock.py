@@ -16,55 +16,61 @@ SWING_CLEARANCE = 0.025    # m: a swinging foot's toes stay this far over the fl
 LIFT_PASSES = 3
 
 
-def hinge_ik(a, b, c, t, hinge, eps=1e-4):
-    """The knee turns of the chain a-b-c (hip, knee, ankle; (N, 3)) about its hinge (N, 3 world
-    axes) that bring the hip-ankle distance to |t - a| (clipped to the reachable): both solutions,
-    (theta (N, 2), the bend each gives (N, 2)), the bend being the signed angle from the thigh to
-    the shin about the hinge. The knee bends about its own hinge only, never sideways; the thigh
-    then turns the ankle onto t (hinge_ik_apply)."""
-    h = hinge / np.maximum(np.linalg.norm(hinge, axis=-1, keepdims=True), 1e-12)
-    u, w = a - b, c - b
-    w_par = np.sum(w * h, axis=-1, keepdims=True) * h
-    w_perp = w - w_par
-    w_side = np.cross(h, w_perp)
-    P, Q, R = (np.sum(u * x, axis=-1) for x in (w_par, w_perp, w_side))
-    lu, lw = np.linalg.norm(u, axis=-1), np.linalg.norm(w, axis=-1)
-    L = np.clip(np.linalg.norm(t - a, axis=-1), eps, lu + lw - eps)
-    K = 0.5 * (lu ** 2 + lw ** 2 - L ** 2)        # u . w(theta) that gives the distance L
-    M = np.maximum(np.hypot(Q, R), 1e-12)
-    phi = np.arctan2(R, Q)
-    gamma = np.arccos(np.clip((K - P) / M, -1.0, 1.0))
-    theta = np.stack([phi + gamma, phi - gamma], axis=-1)
-    theta = np.arctan2(np.sin(theta), np.cos(theta))
-    bends = []
-    for k in range(2):
-        ct, st = np.cos(theta[:, k])[:, None], np.sin(theta[:, k])[:, None]
-        shin = w_par + ct * w_perp + st * w_side
-        bends.append(np.arctan2(np.sum(h * np.cross(-u, shin), axis=-1), np.sum(-u * shin, axis=-1)))
-    return theta, np.stack(bends, axis=-1)
+def _bend(h, thigh, shin):
+    """The signed angle (N,) from the thigh to the shin about the hinge h (unit, (N, 3))."""
+    return np.arctan2(np.sum(h * np.cross(thigh, shin), axis=-1), np.sum(thigh * shin, axis=-1))
 
 
-def _input_bend(a, b, c, hinge):
-    h = hinge / np.maximum(np.linalg.norm(hinge, axis=-1, keepdims=True), 1e-12)
-    return np.arctan2(np.sum(h * np.cross(b - a, c - b), axis=-1), np.sum((b - a) * (c - b), axis=-1))
+class HingeLeg:
+    """A leg a-b-c (hip, knee, ankle; (N, 3)) seen from its knee hinge (N, 3 world axes): the
+    geometry hinge IK solves on, once per leg for every target (solve) and for the input's own
+    bend (bend_in)."""
+
+    def __init__(self, a, b, c, hinge):
+        self.a = a
+        self.h = h = hinge / np.maximum(np.linalg.norm(hinge, axis=-1, keepdims=True), 1e-12)
+        self.u, w = a - b, c - b
+        self.w_par = np.sum(w * h, axis=-1, keepdims=True) * h
+        self.w_perp = w - self.w_par
+        self.w_side = np.cross(h, self.w_perp)
+        self.P, Q, R = (np.sum(self.u * x, axis=-1) for x in (self.w_par, self.w_perp, self.w_side))
+        self.lu, self.lw = np.linalg.norm(self.u, axis=-1), np.linalg.norm(w, axis=-1)
+        self.M = np.maximum(np.hypot(Q, R), 1e-12)
+        self.phi = np.arctan2(R, Q)
+        self.bend_in = _bend(h, -self.u, w)
+
+    def solve(self, t, eps=1e-4):
+        """The knee turns about the hinge that bring the hip-ankle distance to |t - a| (clipped to
+        the reachable): both solutions, (theta (N, 2), the bend each gives (N, 2)). The knee bends
+        about its own hinge only, never sideways; the thigh then turns the ankle onto t (_reach)."""
+        L = np.clip(np.linalg.norm(t - self.a, axis=-1), eps, self.lu + self.lw - eps)
+        K = 0.5 * (self.lu ** 2 + self.lw ** 2 - L ** 2)        # u . w(theta) that gives the distance L
+        gamma = np.arccos(np.clip((K - self.P) / self.M, -1.0, 1.0))
+        theta = np.stack([self.phi + gamma, self.phi - gamma], axis=-1)
+        theta = np.arctan2(np.sin(theta), np.cos(theta))
+        bends = []
+        for k in range(2):
+            ct, st = np.cos(theta[:, k])[:, None], np.sin(theta[:, k])[:, None]
+            bends.append(_bend(self.h, -self.u, self.w_par + ct * self.w_perp + st * self.w_side))
+        return theta, np.stack(bends, axis=-1)
 
 
 def _wrap(x):
     return (x + math.pi) % (2 * math.pi) - math.pi
 
 
-def knee_turns(a, b, c, goal, hinge, need):
-    """(T,) knee turn about the hinge per frame (0 where the leg is left as it is), choosing of
-    hinge_ik's two solutions the one whose bend is nearest the last frame's. (Two-bone IK in the
+def knee_turns(leg, c, goal, need):
+    """(T,) knee turn about the hinge of leg (a HingeLeg, c its ankles) per frame (0 where the leg
+    is left as it is), choosing of its two solutions the one whose bend is nearest the last frame's. (Two-bone IK in the
     leg's own bend plane keeps the input's side; where the input's knee is near straight while
     the ankle is pinned far from where the input put it, that plane and side swing with the
     input's small bend, and the IK's whole bend with them: measured 40 degrees one way, 44 the
     other in the next frame, rumba.) After a pin, a knee left on the other solution stays on it
     (IK onto its own ankle) until the input's own bend is the nearer."""
-    theta, bends = hinge_ik(a, b, c, goal, hinge)
-    theta_own, bends_own = hinge_ik(a, b, c, c, hinge)
-    in_bend = _input_bend(a, b, c, hinge)
-    out = np.zeros(len(a))
+    theta, bends = leg.solve(goal)
+    theta_own, bends_own = leg.solve(c)
+    in_bend = leg.bend_in
+    out = np.zeros(len(c))
     prev, tail = float(in_bend[0]), False
     th, bd, tho, bdo = theta.tolist(), bends.tolist(), theta_own.tolist(), bends_own.tolist()
     for t, (nt, bi) in enumerate(zip(need.tolist(), in_bend.tolist())):
@@ -214,13 +220,13 @@ def _reach(skel, rot, pos, grot, leg, goal, need, hinge=None):
     if hinge is None:   # the dance skeleton's knees bend about -X of the knee frame
         hinge = quat.rotate(grot[:, knee], np.broadcast_to([-1.0, 0.0, 0.0], pos[:, knee].shape))
     a, b, c = pos[:, hip], pos[:, knee], pos[:, ankle]
-    turn = knee_turns(a, b, c, goal, hinge, need)
+    leg_h = HingeLeg(a, b, c, hinge)
+    turn = knee_turns(leg_h, c, goal, need)
     act = need | (turn != 0.0)
     if not np.any(act):
         return
     ankle_world = grot[:, ankle].copy()
-    h = hinge[act] / np.maximum(np.linalg.norm(hinge[act], axis=-1, keepdims=True), 1e-12)
-    q_knee = quat.from_axis_angle(h, turn[act])
+    q_knee = quat.from_axis_angle(leg_h.h[act], turn[act])
     c_new = b[act] + quat.rotate(q_knee, c[act] - b[act])
     g = np.where(need[act, None], goal[act], c[act])
     q_hip = quat.between(c_new - a[act], g - a[act])
