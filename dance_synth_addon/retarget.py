@@ -23,10 +23,15 @@ def _orthonormal(m):
     return r if np.linalg.det(r) > 0 else u @ np.diag([1.0, 1.0, -1.0]) @ vt
 
 
-def rig_description(rig_obj, follows=None):
+def object_rotation(rig_obj):
+    """The rotation of the armature object in the world (Blender axes), its scale removed."""
+    return _orthonormal(np.array(rig_obj.matrix_world)[:3, :3])
+
+
+def rig_description(rig_obj, follows=None, R=None):
     """The target's rest pose in world space as a core TargetRig (bones parents-first, core axes).
     A preset's 'parents' (bonemap.rig_extras; pass them as `follows` if already known) replace the
-    hierarchy parent of constraint-driven controls."""
+    hierarchy parent of constraint-driven controls. R: object_rotation(rig_obj), if already known."""
     bones = list(rig_obj.data.bones)
     if follows is None:
         _, follows = bonemap.rig_extras([b.name for b in bones])
@@ -57,7 +62,7 @@ def rig_description(rig_obj, follows=None):
         return p @ M[:3, :3].T + M[:3, 3]
     heads = bake.to_core(world([b.head_local for b in order]))
     tails = rt.plausible_tails(heads, bake.to_core(world([b.tail_local for b in order])), parents)
-    R = _orthonormal(M[:3, :3])
+    R = object_rotation(rig_obj) if R is None else R
     C = bake.CORE_TO_BLENDER
     rest = np.einsum("ji,njk->nik", C, np.array([R @ np.array(b.matrix_local)[:3, :3] for b in order]))
     return rt.TargetRig(names, parents, heads, tails, rest)
@@ -142,10 +147,11 @@ def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clea
     bonemap.check(mapping, names)
     skel, rot, root, contacts, fps, start = bake.read_motion(dance_arm, action)
     switches, follows = bonemap.rig_extras(names)     # once, for the transfer and the keyed switches
-    rig = rig_description(rig_obj, follows).subset(mapping.values())
+    R = object_rotation(rig_obj)
+    rig = rig_description(rig_obj, follows, R).subset(mapping.values())
     # the body's up and facing snap to the world's axes or the armature's own (a rig under a turned
     # empty, or lying as an importer left it)
-    axes = np.concatenate([np.eye(3), bake.to_core(_orthonormal(np.array(rig_obj.matrix_world)[:3, :3]).T)])
+    axes = np.concatenate([np.eye(3), bake.to_core(R.T)])
     res = rt.retarget(skel, rot, root, rig, mapping, contacts=contacts, clean_feet=clean_feet, axes=axes)
     if res.tilt > TILT_WARN_DEG:
         report.append(("WARNING", f"{rig_obj.name}'s rest pose leans {res.tilt:.0f} degrees from world up; "
