@@ -1,7 +1,8 @@
-"""Torch twin of features.decode + skeleton.fk for the feet, and EDGE's PFC on it: differentiable
-foot positions for a training loss (a foot-contact term was tried in the fine-tune and not shipped:
-docs/experiments.md; evaluate.pfc reads FOOT_JOINTS from here). tests/test_training.py checks both
-against the numpy decode, fk and evaluate.pfc."""
+"""Torch twin of features.decode + skeleton.fk, and of evaluate's kinetic features and EDGE's PFC on
+it: differentiable joint positions for training losses (the fine-tune's kinetic term; a foot-contact
+term was tried and not shipped: docs/experiments.md; evaluate.pfc reads FOOT_JOINTS from here).
+tests/test_training.py checks them against the numpy decode, fk, evaluate.kinetic_features and
+evaluate.pfc."""
 import torch
 
 from dance_synth_addon.core import features
@@ -35,11 +36,12 @@ def _yaw(h):
     return torch.stack([torch.cos(0.5 * h), z, torch.sin(0.5 * h), z], -1)
 
 
-def foot_positions(skel, x):
-    """Feature frames x (B, T, >= layout's contact start), not normalised -> (world positions (B, T, 4, 3) of
-    FOOT_JOINTS, root positions (B, T, 3)), the path integrated from heading 0 at (0, 0) in frame 0,
-    as features.decode does."""
+def joint_positions(skel, x, joints=None):
+    """Feature frames x (B, T, >= layout's contact start), not normalised -> (world positions (B, T, N, 3)
+    of `joints` (names; default all, in skeleton order), root positions (B, T, 3)), the path integrated
+    from heading 0 at (0, 0) in frame 0, as features.decode does."""
     J = len(skel.names)
+    names = list(skel.names) if joints is None else list(joints)
     lay = features.layout(J)
     B, T = x.shape[:2]
     d = x[..., lay["root"][0]:lay["root"][1]]
@@ -50,7 +52,7 @@ def foot_positions(skel, x):
     xz = torch.cat([torch.zeros_like(step[:, :1]), torch.cumsum(step, 1)], 1)
     root = torch.stack([xz[..., 0], d[..., 3], xz[..., 2]], -1)
     need = set()
-    for n in FOOT_JOINTS:
+    for n in names:
         j = skel.index[n]
         while j >= 0:
             need.add(j)
@@ -64,7 +66,23 @@ def foot_positions(skel, x):
             off = torch.as_tensor(skel.offsets[j], dtype=x.dtype).expand(B, T, 3)
             gr[j] = _qmul(gr[p], rot[:, :, j])
             gp[j] = gp[p] + _qrot(gr[p], off)
-    return torch.stack([gp[skel.index[n]] for n in FOOT_JOINTS], 2), root
+    return torch.stack([gp[skel.index[n]] for n in names], 2), root
+
+
+def foot_positions(skel, x):
+    """joint_positions of FOOT_JOINTS."""
+    return joint_positions(skel, x, FOOT_JOINTS)
+
+
+def kinetic_features(pos, fps):
+    """evaluate.kinetic_features per take: (B, T, J, 3) -> (B, 3J) per joint mean horizontal and vertical
+    kinetic energy (unit mass) and mean acceleration magnitude."""
+    v = (pos[:, 1:] - pos[:, :-1]) * fps
+    a = (v[:, 1:] - v[:, :-1]) * fps
+    kh = 0.5 * (v[..., 0] ** 2 + v[..., 2] ** 2).mean(1)
+    kv = 0.5 * (v[..., 1] ** 2).mean(1)
+    ae = (a * a).sum(-1).add(1e-12).sqrt().mean(1)
+    return torch.cat([kh, kv, ae], -1)
 
 
 def pfc(feet, root, fps):
