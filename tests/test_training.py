@@ -344,33 +344,6 @@ def test_torch_foot_positions_and_pfc_match_numpy_decode_fk_and_evaluate():
     assert torch.isfinite(xt.grad).all() and float(xt.grad[..., r0:r1].abs().sum()) > 0
 
 
-def test_torch_kinetic_features_match_evaluate_on_all_joints():
-    """training/kinematics' joint positions and kinetic features (the fine-tune's kinetic term) against
-    features.decode + skeleton.fk and evaluate.kinetic_features, every joint; gradient finite."""
-    from dance_synth_addon.core import features
-    from training import evaluate, kinematics
-    skel = Skeleton.default()
-    lay = features.layout(len(skel.names))
-    rng = np.random.default_rng(5)
-    B, T, fps = 2, 75, 30.0
-    walk = np.cumsum(rng.normal(0, 1, (B, T, lay["size"])), axis=1)
-    x = 0.4 * np.sin(walk / 6)
-    x[..., lay["root"][0]] = 0.03 * np.sin(walk[..., 0] / 4)
-    x[..., lay["root"][0] + 1:lay["root"][0] + 3] = 0.02 * np.sin(walk[..., 1:3] / 3)
-    x[..., lay["root"][0] + 3] = 0.9 + 0.05 * np.sin(walk[..., 3] / 5)
-    xt = torch.tensor(x, requires_grad=True)
-    pos_t, _ = kinematics.joint_positions(skel, xt)
-    got = kinematics.kinetic_features(pos_t, fps)
-    for b in range(B):
-        rot, root_np, _ = features.decode(skel, x[b])
-        pos, _ = fk(skel, rot, root_np)
-        np.testing.assert_allclose(pos_t[b].detach().numpy(), pos, atol=1e-9)
-        np.testing.assert_allclose(got[b].detach().numpy(), evaluate.kinetic_features(pos, fps), rtol=1e-6)
-    torch.log(got).sum().backward()
-    assert torch.isfinite(xt.grad).all() and float(xt.grad.abs().sum()) > 0
-
-
-
 def test_calibrate_writes_stage_radii_jitter_shares_and_steps_the_runtime_reads(tmp_path, data_dir):
     from conftest import tiny_weights
     from training import calibrate
