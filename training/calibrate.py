@@ -6,7 +6,8 @@ power at 7-15 Hz; sampling.step_interval, their median motion-beat interval (cor
 and the seed clips takes start from (tensors seeds, seed_styles): of SEED_CANDIDATES windows of
 the style's training dances, the SEEDS_PER_STYLE this weights file's model continues most smoothly
 (the largest seam, evaluate.seam_ratio, over SCREEN_TAKES random and SCREEN_TAKES melody-driven
-SCREEN_S takes from each), as how a clip hands over depends on the clip and the model together. Validation dances are not read: they stay the unit of the benchmarks.
+fresh SCREEN_S takes from each: the clip and the warm-up after it are not shown, so this judges
+how the shown take starts), as that depends on the clip and the model together. Validation dances are not read: they stay the unit of the benchmarks.
 
     python training/calibrate.py [WEIGHTS] [--data-dir DIR] [--dry-run] [--seed-candidates 32]
                                  [--screen-seconds 30]      # about 22 minutes on the bundled weights
@@ -55,16 +56,22 @@ def seed_clips(seqs, styles, frames, rng, model=None, candidates=SEED_CANDIDATES
 
 
 def _worst_seam(model, style, clip, d, start, k, seconds):
-    """The largest seam of the screening takes from one clip: random, and driven by the clip's own
-    dance's melody line from where the clip ends."""
+    """The largest seam of fresh screening takes from one clip (the model's only clip of the style
+    while they run): random, and driven by the clip's own dance's melody line from where the take
+    starts, after the clip and the warm-up."""
     n = int(seconds * model.fps)
-    line = np.asarray(d["melody"], np.float64)[start + len(clip) - model.seed_frames:][:n]
+    line = np.asarray(d["melody"], np.float64)[start + len(clip) + int(round(synth.WARMUP_S * model.fps)):][:n]
     line = np.concatenate([line, np.full(n - len(line), line[-1] if len(line) else 0.0)]) if len(line) < n else line
-    out = []
-    for j in range(SCREEN_TAKES):
-        for melody in (None, line):
-            m = synth.generate(style, seconds, seed=1000 * k + j, model=model, seed_motion=clip, melody=melody)[0]
-            out.append(evaluate.seam_ratio(skeleton.fk(model.skel, m.local_rot, m.root_pos)[0], model.fps))
+    seeds, ids = model.seeds, model.seed_styles
+    model.seeds, model.seed_styles = clip[None], np.array([model.style_index(style)])
+    try:
+        out = []
+        for j in range(SCREEN_TAKES):
+            for melody in (None, line):
+                m = synth.generate(style, seconds, seed=1000 * k + j, model=model, melody=melody)[0]
+                out.append(evaluate.seam_ratio(skeleton.fk(model.skel, m.local_rot, m.root_pos)[0], model.fps))
+    finally:
+        model.seeds, model.seed_styles = seeds, ids
     return max(out)
 
 
