@@ -4,7 +4,9 @@ as a ratio to the validation dances' own FID_k (x1 = as real as unseen real danc
 and the supporting foot's slide (the lower foot's ball, at any height: the skating measure misses
 a foot held just over its threshold) as ratios to the validation dances', the seam (fastest joint
 in the first 1.5 s over the take's 99th percentile), frames with a foot more than 1 cm below the
-floor, and travel (farthest from the start within 30 s) beside the real dances', and jitter (the
+floor, and travel (farthest from the start within 30 s) beside the validation dances' and the range
+of all the style's real dances (training ones too: one or two validation dances are not a range;
+modern and salsa dances are 4-21 s long, so theirs is a lower bound for 30 s), and jitter (the
 share of joint-velocity power at 7-15 Hz, core.dejitter) as a ratio to the validation dances'.
 Mean and spread over seeds.
 Music mode: the validation dance's own song where the data has audio (Tang: waltz, rumba,
@@ -57,9 +59,11 @@ def main():
         real_skate = np.mean([skating(dskel, p, g, fps) for p, g in val_pg])
         real_slide = np.mean([E.support_slide(dskel, p, g, fps) for p, g in val_pg])
         real_travel = [travel(p, fps) for p, _ in val_pg]
+        all_travel = real_travel + [travel(E.decode_fk(dskel, d["features"])[0], fps) for d in train]
         real_below = np.mean(np.concatenate([lowest_foot(dskel, p, g) < -BELOW_M for p, g in val_pg]))
         real_jitter = np.median([dejitter.jitter_share(p, fps) for p, _ in val_pg])
-        res = {"unit": unit, "real_travel": real_travel, "real_below": real_below, "n_val": len(val)}
+        res = {"unit": unit, "real_travel": real_travel,
+               "all_travel": (min(all_travel), max(all_travel)), "real_below": real_below, "n_val": len(val)}
         T = int(args.seconds * fps)
         for mode in ("random", "music"):
             per_seed = []
@@ -105,7 +109,7 @@ def ms(vals, fmt="{:.2f}"):
 
 def table(rows, args):
     out = ["| style | mode | FID_k (x real) per seed | foot skating (x real) | support foot slide (x real) | "
-           "seam (x p99; median / max) | foot > 1 cm below floor | travel in 30 s, m (real) | 7-15 Hz jitter (x real) |",
+           "seam (x p99; median / max) | foot > 1 cm below floor | travel in 30 s, m (validation; all real) | 7-15 Hz jitter (x real) |",
            "|---|---|---|---|---|---|---|---|---|"]
     for style, res in rows:
         if res is None:
@@ -118,7 +122,8 @@ def table(rows, args):
             out.append(f"| {style} | {mode} | {fids} | {ms([x['skate'] for x in r])} | {ms([x['slide'] for x in r])} | "
                        f"{np.median(seams):.2f} / {np.max(seams):.2f} | {ms([100 * x['below'] for x in r], '{:.1f}')} % "
                        f"(real {100 * res['real_below']:.1f} %) | {ms([x['travel'] for x in r], '{:.1f}')} "
-                       f"({', '.join(f'{t:.1f}' for t in res['real_travel'])}) | {ms([x['jitter'] for x in r])} |")
+                       f"({', '.join(f'{t:.1f}' for t in res['real_travel'])}; "
+                       f"{res['all_travel'][0]:.1f}-{res['all_travel'][1]:.1f}) | {ms([x['jitter'] for x in r])} |")
     return out
 
 
