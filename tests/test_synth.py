@@ -233,8 +233,19 @@ def test_leg_ik_reaches_target_bending_the_knee_about_its_hinge_only():
     M = np.sqrt(np.maximum(np.sum(u * u, -1) - np.sum(u * hn, -1) ** 2, 0) * np.maximum(np.sum(w * w, -1) - np.sum(w * hn, -1) ** 2, 0))
     d2 = np.sum(u * u, -1) + np.sum(w * w, -1) - 2 * P
     dist = np.linalg.norm(target - pos[:, h], axis=-1)
-    reach = (dist > np.sqrt(np.maximum(d2 - 2 * M, 0)) + 1e-3) & (dist < np.sqrt(d2 + 2 * M) - 1e-3)
-    assert reach.sum() > 20 and np.abs(p2[reach, a] - target[reach]).max() < 1e-6
+    full = np.sqrt(d2 + 2 * M)                              # the hinge's full stretch
+    reach = (dist > np.sqrt(np.maximum(d2 - 2 * M, 0)) + 1e-3) & (dist < (1 - footlock.SOFT_REACH) * full - 1e-3)
+    assert reach.sum() > 15 and np.abs(p2[reach, a] - target[reach]).max() < 1e-6
+    # near and past full stretch (soft IK): on the line to the target, eased short of it, knee bent
+    far = dist > (1 - footlock.SOFT_REACH) * full + 1e-3
+    band = footlock.SOFT_REACH * full[far]
+    want = full[far] - band * np.exp(-(dist[far] - (full[far] - band)) / band)
+    got = p2[far, a] - pos2[far, h]
+    assert far.sum() >= 3, far.sum()
+    # (the solver stays 0.1 mm short of the bones' summed length)
+    assert np.allclose(np.linalg.norm(got, axis=-1), want, atol=1.1e-4) and np.all(want < full[far])
+    assert np.allclose(got / np.linalg.norm(got, axis=-1, keepdims=True),
+                       (target - pos[:, h])[far] / dist[far, None], atol=1e-6)
     assert np.allclose(np.abs(np.sum(g2[:, a] * grot[:, a], -1)), 1.0)                 # the foot keeps its turn
     change = quat.mul(rot2[:, k], quat.inv(rot[:, k]))       # in the thigh's frame (old frame)
     axis_thigh = quat.rotate(quat.inv(grot[:, h]), hinge)

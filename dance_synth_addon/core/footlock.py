@@ -14,6 +14,9 @@ MAX_GAP_FRAMES = 2
 MIN_CONTACT_FRAMES = 3
 SWING_CLEARANCE = 0.025    # m: a swinging foot's toes stay this far over the floor (see lock_feet)
 LIFT_PASSES = 3
+SOFT_REACH = 0.02          # the last 2 % of a leg's reach approached exponentially, never reached:
+                           # at full stretch a pinned knee swung with every mm of its goal (87 % of
+                           # the lock's knee spikes over 20 m/s^2 inside pins, waltz and rumba)
 
 
 def _bend(h, thigh, shin):
@@ -39,11 +42,16 @@ class HingeLeg:
         self.phi = np.arctan2(R, Q)
         self.bend_in = _bend(h, -self.u, w)
 
-    def solve(self, t, eps=1e-4):
+    def solve(self, t, eps=1e-4, soft=0.0):
         """The knee turns about the hinge that bring the hip-ankle distance to |t - a| (clipped to
         the reachable): both solutions, (theta (N, 2), the bend each gives (N, 2)). The knee bends
-        about its own hinge only, never sideways; the thigh then turns the ankle onto t (_reach)."""
-        L = np.clip(np.linalg.norm(t - self.a, axis=-1), eps, self.lu + self.lw - eps)
+        about its own hinge only, never sideways; the thigh then turns the ankle onto t (_reach).
+        soft: over the last `soft` of the hinge's reach the distance is eased towards it
+        (soft_distance), so a target at or past full stretch leaves the knee a little bent."""
+        L = np.linalg.norm(t - self.a, axis=-1)
+        if soft > 0:
+            L = soft_distance(L, np.sqrt(np.maximum(self.lu ** 2 + self.lw ** 2 - 2.0 * (self.P - self.M), eps)), soft)
+        L = np.clip(L, eps, self.lu + self.lw - eps)
         K = 0.5 * (self.lu ** 2 + self.lw ** 2 - L ** 2)        # u . w(theta) that gives the distance L
         gamma = np.arccos(np.clip((K - self.P) / self.M, -1.0, 1.0))
         theta = np.stack([self.phi + gamma, self.phi - gamma], axis=-1)
@@ -53,6 +61,14 @@ class HingeLeg:
             ct, st = np.cos(theta[:, k])[:, None], np.sin(theta[:, k])[:, None]
             bends.append(_bend(self.h, -self.u, self.w_par + ct * self.w_perp + st * self.w_side))
         return theta, np.stack(bends, axis=-1)
+
+
+def soft_distance(L, reach, soft):
+    """Hip-ankle distance L eased over the last `soft` of `reach`: unchanged below reach (1 - soft),
+    then reach - soft reach exp(-(L - start) / (soft reach)), continuous in value and slope."""
+    band = soft * reach
+    start = reach - band
+    return np.where(L > start, start + band * (1.0 - np.exp(-np.maximum(L - start, 0.0) / band)), L)
 
 
 def _wrap(x):
@@ -67,7 +83,7 @@ def knee_turns(leg, c, goal, need):
     input's small bend, and the IK's whole bend with them: measured 40 degrees one way, 44 the
     other in the next frame, rumba.) After a pin, a knee left on the other solution stays on it
     (IK onto its own ankle) until the input's own bend is the nearer."""
-    theta, bends = leg.solve(goal)
+    theta, bends = leg.solve(goal, soft=SOFT_REACH)
     theta_own, bends_own = leg.solve(c)
     in_bend = leg.bend_in
     out = np.zeros(len(c))
