@@ -361,6 +361,34 @@ def test_calibrate_writes_stage_radii_jitter_shares_and_steps_the_runtime_reads(
     assert model.seeds.shape == (16,) + before.shape[1:] and not np.array_equal(model.seeds[:len(before)], before)
 
 
+def test_seed_screen_judges_fresh_takes_from_the_clip_and_restores_the_model(tmp_path):
+    """calibrate._worst_seam runs fresh takes (the clip hidden before them) with the candidate as the
+    style's only clip, and gives the model its own clips back, also when a take fails."""
+    from conftest import tiny_weights
+    from training import calibrate
+    model = synth.Model(tiny_weights(str(tmp_path / "w.npz")))
+    seeds, ids = model.seeds, model.seed_styles
+    clip = (model.seeds[0] * 0.5).astype(np.float32)             # not one of the model's clips
+    seen = []
+    orig = synth.generate
+
+    def spy(style, seconds, **kw):
+        seen.append((kw.get("seed_motion"), np.array(model.seed_clips(style))))
+        return orig(style, seconds, **kw)
+    d = {"melody": np.linspace(1.0, 2.0, 400)}
+    synth.generate = spy
+    try:
+        worst = calibrate._worst_seam(model, "salsa", clip, d, 0, 0, 2.0)
+    finally:
+        synth.generate = orig
+    assert np.isfinite(worst) and len(seen) == 2 * calibrate.SCREEN_TAKES
+    assert all(sm is None and np.array_equal(clips, clip[None]) for sm, clips in seen)
+    assert model.seeds is seeds and model.seed_styles is ids
+    with pytest.raises(Exception):
+        calibrate._worst_seam(model, "salsa", clip, d, 0, 0, -1.0)   # a failing take ...
+    assert model.seeds is seeds and model.seed_styles is ids         # ... leaves the clips in place
+
+
 def test_resample_folds_no_marker_noise_into_the_model_band():
     """120 fps -> 30 fps: a 3 Hz step rhythm passes, 40 Hz marker noise does not come back as a
     10 Hz wobble (taken every 4th frame it would, at full size); agrees with scipy's polyphase
