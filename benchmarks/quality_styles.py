@@ -53,13 +53,14 @@ def main():
         if not val or not train:
             rows.append((style, None))
             continue
-        ref = np.array([k for d in train for k in E.kinetic_windows(E.decode_fk(dskel, d["features"])[0], fps)])
+        train_pos = [E.decode_fk(dskel, d["features"])[0] for d in train]
+        ref = np.array([k for p in train_pos for k in E.kinetic_windows(p, fps)])
         val_pg = [E.decode_fk(dskel, d["features"]) for d in val]
         unit = E.frechet(np.array([k for p, _ in val_pg for k in E.kinetic_windows(p, fps)]), ref)
         real_skate = np.mean([skating(dskel, p, g, fps) for p, g in val_pg])
         real_slide = np.mean([E.support_slide(dskel, p, g, fps) for p, g in val_pg])
         real_travel = [travel(p, fps) for p, _ in val_pg]
-        all_travel = real_travel + [travel(E.decode_fk(dskel, d["features"])[0], fps) for d in train]
+        all_travel = real_travel + [travel(p, fps) for p in train_pos]
         real_below = np.mean(np.concatenate([lowest_foot(dskel, p, g) < -BELOW_M for p, g in val_pg]))
         real_jitter = np.median([dejitter.jitter_share(p, fps) for p, _ in val_pg])
         res = {"unit": unit, "real_travel": real_travel,

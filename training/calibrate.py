@@ -60,7 +60,7 @@ def _worst_seam(model, style, clip, d, start, k, seconds):
     while they run): random, and driven by the clip's own dance's melody line from where the take
     starts, after the clip and the warm-up."""
     n = int(seconds * model.fps)
-    line = np.asarray(d["melody"], np.float64)[start + len(clip) + int(round(synth.WARMUP_S * model.fps)):][:n]
+    line = np.asarray(d["melody"], np.float64)[start + synth.fresh_lead(model):][:n]
     line = np.concatenate([line, np.full(n - len(line), line[-1] if len(line) else 0.0)]) if len(line) < n else line
     seeds, ids = model.seeds, model.seed_styles
     model.seeds, model.seed_styles = clip[None], np.array([model.style_index(style)])

@@ -144,7 +144,7 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     target = requested_line(model, style, melody, T, st.melody_source) if melody is not None else None
     # sampled: the seed, then (from a seed clip) the warm-up, then the take; the melody line held
     # at its first value and the beats shifted over what comes before the take
-    lead = model.seed_frames + int(round(WARMUP_S * model.fps)) if seed_motion is None else 0
+    lead = fresh_lead(model) if seed_motion is None else 0
     followed = None if target is None else np.concatenate([np.full(lead, target[0]), target])
     beats = beats_mod.as_beats(beats)
     if beats is not None and lead:
@@ -168,6 +168,11 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
                 yield (i + frac) / len(numbers)
             out.append(_motion(model, style, seed, k, X[0], target, st, beats, steps, lead))
     return out
+
+
+def fresh_lead(model):
+    """Frames sampled before a fresh take's first frame: its seed clip and WARMUP_S after it."""
+    return model.seed_frames + int(round(WARMUP_S * model.fps))
 
 
 def _syncing(beats, st):
