@@ -344,6 +344,71 @@ def test_torch_foot_positions_and_pfc_match_numpy_decode_fk_and_evaluate():
     assert torch.isfinite(xt.grad).all() and float(xt.grad[..., r0:r1].abs().sum()) > 0
 
 
+def test_torch_kinetic_features_match_evaluate_on_all_joints():
+    """training/kinematics' joint positions and kinetic features (the fine-tune's kinetic term) against
+    features.decode + skeleton.fk and evaluate.kinetic_features, every joint; gradient finite."""
+    from dance_synth_addon.core import features
+    from training import evaluate, kinematics
+    skel = Skeleton.default()
+    lay = features.layout(len(skel.names))
+    rng = np.random.default_rng(5)
+    B, T, fps = 2, 75, 30.0
+    walk = np.cumsum(rng.normal(0, 1, (B, T, lay["size"])), axis=1)
+    x = 0.4 * np.sin(walk / 6)
+    x[..., lay["root"][0]] = 0.03 * np.sin(walk[..., 0] / 4)
+    x[..., lay["root"][0] + 1:lay["root"][0] + 3] = 0.02 * np.sin(walk[..., 1:3] / 3)
+    x[..., lay["root"][0] + 3] = 0.9 + 0.05 * np.sin(walk[..., 3] / 5)
+    xt = torch.tensor(x, requires_grad=True)
+    pos_t, _ = kinematics.joint_positions(skel, xt)
+    got = kinematics.kinetic_features(pos_t, fps)
+    for b in range(B):
+        rot, root_np, _ = features.decode(skel, x[b])
+        pos, _ = fk(skel, rot, root_np)
+        np.testing.assert_allclose(pos_t[b].detach().numpy(), pos, atol=1e-9)
+        np.testing.assert_allclose(got[b].detach().numpy(), evaluate.kinetic_features(pos, fps), rtol=1e-6)
+    torch.log(got).sum().backward()
+    assert torch.isfinite(xt.grad).all() and float(xt.grad.abs().sum()) > 0
+
+
+def test_style_columns_only_trains_one_style_and_leaves_the_others_bit_exact(tmp_path):
+    """finetune_control --style-columns-only: after optimizer steps on a loss over both styles, the
+    other style's outputs are identical, the trained style's moved, and only its columns changed."""
+    from conftest import tiny_weights
+    from dance_synth_addon.core import weights as W
+    from training import finetune_control as FT
+    from training.model import from_weights
+    tensors, meta = W.load(tiny_weights(str(tmp_path / "w.npz")))
+    model = from_weights(tensors, meta).train()
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    cols = FT.style_columns_only(model, meta, ["salsa"])
+    chans = W.control_channels(meta["config"], meta["styles"])
+    assert [chans[c] for c in cols] == ["style_salsa"]
+    rng = np.random.default_rng(0)
+    x = torch.tensor(rng.normal(0, 1, (2, 20, model.feat_dim)), dtype=torch.float32)
+    c = torch.zeros(2, 20, model.cond_dim)
+    c[0, :, chans.index("style_waltz")] = 1.0
+    c[1, :, chans.index("style_salsa")] = 1.0
+    c[:, :, :12] = torch.tensor(rng.normal(0, 1, (2, 20, 12)), dtype=torch.float32)
+    with torch.no_grad():
+        mu0 = model(x, c)[0]
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-2)
+    for _ in range(3):
+        opt.zero_grad()
+        mu, ls, lg, _ = model(x, c)
+        (mu.square().mean() + ls.mean() + lg.mean()).backward()
+        opt.step()
+    with torch.no_grad():
+        mu1 = model(x, c)[0]
+    assert torch.equal(mu1[0], mu0[0])                       # waltz: bit for bit
+    assert float((mu1[1] - mu0[1]).abs().max()) > 1e-4       # salsa moved
+    for k, v in model.state_dict().items():
+        if k.endswith("cond.weight"):
+            keep = [j for j in range(model.cond_dim) if j not in cols]
+            assert torch.equal(v[:, keep], before[k][:, keep]) and not torch.equal(v[:, cols], before[k][:, cols])
+        else:
+            assert torch.equal(v, before[k]), k
+
+
 def test_calibrate_writes_stage_radii_jitter_shares_and_steps_the_runtime_reads(tmp_path, data_dir):
     from conftest import tiny_weights
     from training import calibrate

@@ -34,12 +34,13 @@ import torch.nn.functional as F
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from training import data as data_mod, train as train_mod  # noqa: E402
+from training import data as data_mod, kinematics, train as train_mod  # noqa: E402
 from training.model import from_weights, losses  # noqa: E402
 from dance_synth_addon.core import features, melody, sampling, synth, weights as wmod  # noqa: E402
 
 LEVEL_SIGMA_S = 0.5     # smoothing of requested and produced level in the melody loss
 WINDOW = 240            # frames per own take (8 s: 30 seed + 210 free)
+KINETIC_SIGMA = 1.5     # frames: positions smoothed before the kinetic term, so jitter cannot meet it
 
 
 def weights_tensors(model, base_tensors):
@@ -57,10 +58,12 @@ RECIPE_GAIN = 4.0        # control loop of the own takes the shipped weights wer
 RECIPE_INTEGRAL = 0.0    # ... (synthesis has run gain 8 with the integral since; see the model card)
 
 
-def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), gain=RECIPE_GAIN, integral=RECIPE_INTEGRAL):
+def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), gain=RECIPE_GAIN, integral=RECIPE_INTEGRAL,
+              random=False):
     """Free-running takes from the windows' seed frames, requesting each window's melody line with its
     swing about the style's mean stretched by a random factor in `stretch` (8 s of a dance spans less
-    of the style's range than a drawn curve, which fit_to_style maps onto its 5th..95th percentiles).
+    of the style's range than a drawn curve, which fit_to_style maps onto its 5th..95th percentiles);
+    random: control off (random dance, EnergyGuard), requests None.
     -> own frames X (B, L, D), control inputs C (B, L, K), draws E (B, L, Dc), requests (B, L)."""
     B, L, S, D = len(wins), WINDOW, rt.seed_frames, rt.D
     X = np.zeros((B, L, D), np.float32)
@@ -73,9 +76,9 @@ def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), gain=RECIPE_GAIN,
     req[:, :S] = np.asarray([seqs[i]["melody"][s:s + S] for i, s in wins])   # the seed frames' own level
     rec = sampling.Record(B, L, rt.net.cond_dim, D - 2)
     st = sampling.Settings(control_gain=gain, control_integral=integral)
-    sampling.run(sampling.sample_frames(rt, style, X, req, [np.random.default_rng([seed, b]) for b in range(B)],
-                                        st, record=rec))
-    return X, rec.C, rec.E, req
+    sampling.run(sampling.sample_frames(rt, style, X, None if random else req,
+                                        [np.random.default_rng([seed, b]) for b in range(B)], st, record=rec))
+    return X, rec.C, rec.E, (None if random else req)
 
 
 def smooth(x, sigma):
@@ -117,6 +120,67 @@ def melody_loss(rt, X, sample, req, style, level_sigma_s=LEVEL_SIGMA_S):
     return loss, gap, float(a.detach().mean() / b.mean())
 
 
+def _smooth_time(x, sigma):
+    """Gaussian smoothing along axis 1 of (B, T, ...), edge padding."""
+    B, T = x.shape[:2]
+    flat = x.reshape(B, T, -1).transpose(1, 2).reshape(-1, T)
+    return smooth(flat, sigma).reshape(B, -1, T).transpose(1, 2).reshape(x.shape)
+
+
+def log_kinetic(skel, x, fps):
+    """Unnormalised feature frames (B, T, D) -> (B, 3J) log kinetic features (evaluate.kinetic_features:
+    per joint horizontal / vertical kinetic energy, mean acceleration) of the positions smoothed over
+    KINETIC_SIGMA frames."""
+    pos, _ = kinematics.joint_positions(skel, x)
+    return torch.log(kinematics.kinetic_features(_smooth_time(pos, KINETIC_SIGMA), fps) + 1e-6)
+
+
+def kinetic_reference(rt, seqs, styles, frames):
+    """Per style, the mean log kinetic features of its training dances' windows of `frames`, half-overlapping
+    (mirrored copies included, as the model trains on them) -> {style: (3J,) tensor}."""
+    out = {}
+    with torch.no_grad():
+        for st in styles:
+            wins = [torch.from_numpy(d["features"][s:s + frames].astype(np.float64))
+                    for d in seqs if not d["valid"] and d["style"] == st
+                    for s in range(0, len(d["features"]) - frames + 1, frames // 2)]
+            if wins:
+                out[st] = log_kinetic(rt.skel, torch.stack(wins), rt.fps).mean(0).float()
+    return out
+
+
+def kinetic_loss(rt, sample, ref, profile=False):
+    """sample: own takes' free frames from own_sample (normalised) -> (loss, per-feature log ratio (3J,)):
+    the squared log ratio of the batch's mean log kinetic features to the style's training dances'
+    (kinetic_reference), averaged over joints and kinds, so each joint moves with its style's energy
+    and acceleration. profile: each kind's mean log ratio over joints is left out (melody-driven
+    takes, whose overall level is the request's, keep only how it is shared among the joints)."""
+    Dc = rt.D - 2
+    x = sample * torch.from_numpy(rt.std[:Dc]) + torch.from_numpy(rt.mean[:Dc])
+    diff = log_kinetic(rt.skel, x.double(), rt.fps).float().mean(0) - ref
+    if profile:
+        k = diff.view(3, -1)
+        diff = (k - k.mean(1, keepdim=True)).reshape(-1)
+    return (diff ** 2).mean(), diff.detach()
+
+
+def style_columns_only(model, meta, styles):
+    """Train only the named styles' columns of the control 1x1 convs: the style one-hot reaches the
+    network through them alone, so every other style's takes stay bit for bit what they were.
+    -> the column indices."""
+    chans = wmod.control_channels(meta["config"], meta["styles"])
+    cols = [chans.index(f"style_{st}") for st in styles]
+    mask = torch.zeros(model.cond_dim)
+    mask[cols] = 1.0
+    for p in model.parameters():
+        p.requires_grad_(False)
+    for blk in model.blocks:
+        w = blk.cond.weight                                  # (2 ch, cond, 1)
+        w.requires_grad_(True)
+        w.register_hook(lambda g: g * mask.view(1, -1, 1))
+    return cols
+
+
 def quick_r(rt, seqs):
     """Mean Pearson r of 20 s takes on two held-out validation lines and the example song (a progress
     signal only; benchmarks/control.py is the measurement)."""
@@ -143,6 +207,14 @@ def main(argv=None):
     ap.add_argument("--melody-weight", type=float, default=1.0, help="x the melody loss (1.0: the shipped recipe)")
     ap.add_argument("--lr", type=float, default=3e-5, help="Adam learning rate (3e-5: the shipped recipe)")
     ap.add_argument("--own-batch", type=int, default=12)
+    ap.add_argument("--kinetic-weight", type=float, default=0.0,
+                    help="x the kinetic term on own takes (each joint's energy and acceleration against its "
+                         "style's training dances; 0: off, the shipped recipe)")
+    ap.add_argument("--random-share", type=float, default=0.0,
+                    help="share of iterations whose own takes are random dances (kinetic term only)")
+    ap.add_argument("--styles", default="", help="comma-separated: data and own takes of these styles only")
+    ap.add_argument("--style-columns-only", action="store_true",
+                    help="train only --styles' control-conv columns (the other styles stay unchanged)")
     ap.add_argument("--control-gain", type=float, default=RECIPE_GAIN,
                     help=f"control loop gain of the own takes (default {RECIPE_GAIN:g}, the shipped weights' recipe; "
                          f"synthesis runs {synth.CONTROL_GAIN:g})")
@@ -166,10 +238,20 @@ def main(argv=None):
     if ck is not None and ck["args"]["weights"] != a.weights:
         log(f"the run started from {ck['args']['weights']}: using it, not {a.weights}")
         a.weights = ck["args"]["weights"]        # a resume or export continues the run's own base
+    if ck is not None:                           # ... and trains (or exports) the same parameters
+        a.styles = ck["args"].get("styles", "")
+        a.style_columns_only = ck["args"].get("style_columns_only", False)
     base_tensors, meta = wmod.load(a.weights)
     model = from_weights(base_tensors, meta).train()
     cfg = model.cfg
-    opt = torch.optim.Adam(model.parameters(), lr=a.lr)
+    only = [st for st in a.styles.split(",") if st]
+    if set(only) - set(cfg.styles):
+        ap.error(f"--styles: not in the weights: {', '.join(sorted(set(only) - set(cfg.styles)))}")
+    if a.style_columns_only:
+        if not only:
+            ap.error("--style-columns-only needs --styles")
+        style_columns_only(model, meta, only)
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=a.lr)
     it, hist, wall0 = 0, [], 0.0
     if ck is not None:
         model.load_state_dict(ck["model"])
@@ -182,7 +264,9 @@ def main(argv=None):
         run_args = ck["args"] if ck is not None else vars(a)       # the training run's settings
         m2["training"]["finetune_control"] = {
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": LEVEL_SIGMA_S, "window": WINDOW,
-            **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "control_gain", "control_integral")},
+            **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "control_gain", "control_integral",
+                                                 "kinetic_weight", "random_share", "styles", "style_columns_only")},
+            "kinetic_sigma": KINETIC_SIGMA,
             "history_tail": hist[-5:]}
         if "finetune_control" in meta.get("training", {}):      # started from fine-tuned weights
             m2["training"]["finetune_control"]["previous"] = meta["training"]["finetune_control"]
@@ -197,11 +281,13 @@ def main(argv=None):
     train_mod.prepare(seqs, cfg, stats)
     if cfg.beat_phase:
         train_mod.add_beat_phase(seqs, dskel, cfg.fps)
-    train = [d for d in seqs if not d["valid"]]
+    train = [d for d in seqs if not d["valid"] and (not only or d["style"] in only)]
     # own-take windows per style: (sequence index, start), half-overlapping, training split only
     cands = {st: [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == st
                   for s in range(0, len(d["x"]) - WINDOW, WINDOW // 2)] for st in cfg.styles}
-    styles = [st for st in cfg.styles if cands[st]]
+    styles = [st for st in cfg.styles if cands[st] and (not only or st in only)]
+    kin_ref = kinetic_reference(runtime_model(model, base_tensors, meta), seqs, styles, WINDOW - cfg.seed_frames) \
+        if a.kinetic_weight else {}
     rng = np.random.default_rng(1000 + it)
     torch.manual_seed(1000 + it)                          # input dropout: repeatable runs
     t_start, last_save = time.time(), time.time()
@@ -230,24 +316,36 @@ def main(argv=None):
         cand = cands[style]
         ow = [cand[j] for j in rng.choice(len(cand), min(a.own_batch, len(cand)), replace=False)]
         rt = runtime_model(model, base_tensors, meta)
+        random = bool(rng.random() < a.random_share)
         t0 = time.time()
         with torch.no_grad():
             X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)), gain=a.control_gain,
-                                     integral=a.control_integral)
+                                     integral=a.control_integral, random=random)
         t_own = time.time() - t0
         out = own_outputs(model, X, C)
         sample = own_sample(rt, out, E)
-        l_mel, gap, ratio = melody_loss(rt, X, sample, req, style)
+        if random:
+            l_mel, ratio = torch.zeros(()), None
+            gap = float((sample.detach() - torch.from_numpy(X[:, rt.seed_frames:, :rt.D - 2])).abs().max())
+        else:
+            l_mel, gap, ratio = melody_loss(rt, X, sample, req, style)
         loss = l_data + a.melody_weight * l_mel
+        kin = {}
+        if a.kinetic_weight:
+            l_kin, diff = kinetic_loss(rt, sample, kin_ref[style], profile=not random)
+            loss = loss + a.kinetic_weight * l_kin
+            J = len(rt.skel.names)
+            kin = {"kinetic": float(l_kin.detach()), "hips_acc_ratio": float(diff[2 * J].exp()),
+                   "acc_ratio": float(diff[2 * J:].exp().mean()), "energy_ratio": float(diff[:2 * J].exp().mean())}
         for g in opt.param_groups:
             g["lr"] = a.lr * min(1.0, (it + 1) / 30.0)          # warm-up: Adam's moments start empty
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], cfg.grad_clip)
         opt.step()
         it += 1
         row = {"iteration": it, "nll": parts["nll"], "bce": parts["bce"], "melody": float(l_mel.detach()),
-               "level_ratio": ratio, "style": style, "torch_numpy_gap": gap,
+               "level_ratio": ratio, "style": style, "random": random, **kin, "torch_numpy_gap": gap,
                "own_take_s": t_own, "minutes": (wall0 + time.time() - t_start) / 60.0}
         if it % a.eval_every == 0:
             model.eval()

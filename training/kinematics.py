@@ -1,7 +1,8 @@
 """Torch twin of features.decode + skeleton.fk, and EDGE's PFC on it: differentiable joint positions
-for training losses (foot-contact and kinetic terms were tried in the fine-tune and not shipped:
-docs/experiments.md; evaluate.pfc reads FOOT_JOINTS from here). tests/test_training.py checks both
-against the numpy decode, fk and evaluate.pfc."""
+and the kinetic features of evaluate.kinetic_features, for training losses (the fine-tune's kinetic
+term; a foot-contact term was tried and not shipped: docs/experiments.md; evaluate.pfc reads
+FOOT_JOINTS from here). tests/test_training.py checks them against the numpy decode, fk,
+evaluate.kinetic_features and evaluate.pfc."""
 import torch
 
 from dance_synth_addon.core import features
@@ -71,6 +72,17 @@ def joint_positions(skel, x, joints=None):
 def foot_positions(skel, x):
     """joint_positions of FOOT_JOINTS."""
     return joint_positions(skel, x, FOOT_JOINTS)
+
+
+def kinetic_features(pos, fps):
+    """evaluate.kinetic_features per take: (B, T, J, 3) -> (B, 3J) per joint mean horizontal and vertical
+    kinetic energy (unit mass) and mean acceleration magnitude."""
+    v = (pos[:, 1:] - pos[:, :-1]) * fps
+    a = (v[:, 1:] - v[:, :-1]) * fps
+    kh = 0.5 * (v[..., 0] ** 2 + v[..., 2] ** 2).mean(1)
+    kv = 0.5 * (v[..., 1] ** 2).mean(1)
+    ae = (a * a).sum(-1).add(1e-12).sqrt().mean(1)
+    return torch.cat([kh, kv, ae], -1)
 
 
 def pfc(feet, root, fps):
