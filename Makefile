@@ -68,9 +68,8 @@ benchmarks: $(VENV)/.train
 	$(PY) benchmarks/retarget_rigs.py
 	$(PY) benchmarks/hostile_inputs.py
 	$(PY) benchmarks/control.py
-	$(PY) benchmarks/quality_styles.py  # needs ../shared/data; writes benchmarks/RESULTS_styles.md
 	$(PY) benchmarks/beats.py           # needs ../shared/data; writes benchmarks/RESULTS_beats.md
-	$(PY) benchmarks/quality.py     # needs ../shared/data; writes benchmarks/RESULTS.md
+	$(PY) benchmarks/quality.py     # needs ../shared/data; writes benchmarks/RESULTS.md, per-style section included
 
 clean:
 	rm -rf $(OUT) dist .pytest_cache

@@ -1,6 +1,8 @@
 """How good are the dances? Runs training/evaluate.py and writes benchmarks/RESULTS.md: the paper's
 tables (random synthesis; music-to-dance) for Real / ours / ours with the control off / acLSTM, the
-paper's own numbers beside them, the field's current metrics, melody consistency, and plots.
+paper's own numbers beside them, the field's current metrics, melody consistency, plots, and
+(full mode) the quality per style against each style's own validation dances
+(benchmarks/quality_styles.py).
 
     python benchmarks/quality.py            # full mode (about 10 minutes on 2 cores)
     python benchmarks/quality.py --small    # the CI mode: 2 styles, few clips; writes to runs/eval/
@@ -17,6 +19,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from training import evaluate as E  # noqa: E402
+import quality_styles  # noqa: E402  (benchmarks/, beside this file)
 
 # The paper's tables (Zhuang et al.), their datasets (modern / Korean dance), for reference only:
 # different data, skeleton and classifier, so the values do not compare with ours directly.
@@ -238,10 +241,13 @@ def main(argv=None):
     from dance_synth_addon.core import synth
     m = synth.load_model()
     paths = plots(res, res["clips"], out_dir, m.skel, m.fps, m.seed_frames)
+    per_style = None if a.small else quality_styles.section(quality_styles.measure(m), 8, 30.0)
     wall = time.time() - t0
     text = report(res, paths, wall)
     with open(os.path.join(out_dir, "RESULTS.md"), "w") as fh:
         fh.write(text)
+    if per_style is not None:
+        quality_styles.write_section(os.path.join(out_dir, "RESULTS.md"), per_style)
     print(text)
     print(f"wrote {os.path.join(out_dir, 'RESULTS.md')}; wall time {wall:.0f} s")
     return res
