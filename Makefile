@@ -50,15 +50,21 @@ test-blender: $(VENV)/.runtime
 addon: $(VENV)/.runtime
 	$(PY) build_addon.py
 
-# Rebuild the bundled weights from ../shared/data (about 125 minutes on 2 cores): train the base model
+# Rebuild the bundled weights from ../shared/data (about 140 minutes on 2 cores): train the base model
 # (training/config.py preset cpu), export it, fine-tune it for melody control (the shipped recipe is
-# finetune_control.py's defaults: 249 iterations, lr 3e-5, melody weight 1.0), export that and
-# write each style's stage radius, jitter share and screened seed clips into it (training/calibrate.py, 22 min).
+# finetune_control.py's defaults: 249 iterations, lr 3e-5, melody weight 1.0), export that, fine-tune
+# salsa's own control columns against its data's kinetics (SALSA_STAGE, 15 min; the other styles stay
+# as they are), and write each style's stage radius, jitter share and screened seed clips into it
+# (training/calibrate.py, 22 min).
+SALSA_STAGE = --styles salsa --style-columns-only --kinetic-weight 1 --random-share 0.5 --lr 1e-3 --max-iterations 250
+
 weights: $(VENV)/.train
 	$(PY) training/train.py --preset cpu --run-dir runs/base
 	$(PY) training/export.py runs/base/last.pt --out runs/base.npz
 	$(PY) training/finetune_control.py --weights runs/base.npz --run-dir runs/ft
-	$(PY) training/finetune_control.py --weights runs/base.npz --run-dir runs/ft --export dance_synth_addon/weights/tclstm.npz
+	$(PY) training/finetune_control.py --weights runs/base.npz --run-dir runs/ft --export runs/ft.npz
+	$(PY) training/finetune_control.py --weights runs/ft.npz --run-dir runs/ft_salsa $(SALSA_STAGE)
+	$(PY) training/finetune_control.py --weights runs/ft.npz --run-dir runs/ft_salsa --export dance_synth_addon/weights/tclstm.npz
 	$(PY) training/calibrate.py dance_synth_addon/weights/tclstm.npz
 
 benchmarks: $(VENV)/.train
