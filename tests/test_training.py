@@ -409,33 +409,6 @@ def test_style_columns_only_trains_one_style_and_leaves_the_others_bit_exact(tmp
             assert torch.equal(v, before[k]), k
 
 
-def test_melody_loss_from_fk_reads_the_shown_motion_not_the_velocity_features(tmp_path):
-    """On frames whose velocity features are the motion's own, the FK level and the feature level
-    give the same loss; make the features claim twice the speed and only the feature loss moves."""
-    from conftest import tiny_weights
-    from dance_synth_addon.core import features, quat
-    from training import finetune_control as FT
-    rt = synth.Model(tiny_weights(str(tmp_path / "w.npz")))
-    skel, S, T = rt.skel, rt.seed_frames, 90
-    t = np.arange(T)[:, None, None] / rt.fps
-    rng = np.random.default_rng(2)
-    rot = quat.exp(0.3 * np.sin(2 * np.pi * (0.7 + rng.uniform(0, 1, (1, len(skel.names), 3))) * t))
-    root = np.stack([0.3 * np.sin(t[:, 0, 0]), 0.9 + 0.02 * np.sin(5 * t[:, 0, 0]), 0.5 * t[:, 0, 0]], -1)
-    x = ((features.encode(skel, rot, root, rt.fps) - rt.mean) / rt.std).astype(np.float32)[None]
-    Dc = rt.D - 2
-    sample = torch.from_numpy(x[:, S:, :Dc].copy())
-    req = np.full((1, T), 3.0)
-    loss = {fk: float(FT.melody_loss(rt, x, sample, req, "waltz", from_fk=fk)[0]) for fk in (False, True)}
-    assert loss[False] > 0.1 and abs(loss[True] - loss[False]) < 0.02 * loss[False]
-    v0, v1 = features.layout(len(skel.names))["vel"]
-    fast = sample.clone()
-    fast[..., v0:v1] = (fast[..., v0:v1] * torch.from_numpy(rt.std[v0:v1]) + torch.from_numpy(rt.mean[v0:v1])) * 2
-    fast[..., v0:v1] = (fast[..., v0:v1] - torch.from_numpy(rt.mean[v0:v1])) / torch.from_numpy(rt.std[v0:v1])
-    moved = {fk: float(FT.melody_loss(rt, x, fast, req, "waltz", from_fk=fk)[0]) for fk in (False, True)}
-    assert moved[True] == pytest.approx(loss[True], rel=1e-6)
-    assert abs(moved[False] - loss[False]) > 0.5 * loss[False]
-
-
 def test_calibrate_writes_stage_radii_jitter_shares_and_steps_the_runtime_reads(tmp_path, data_dir):
     from conftest import tiny_weights
     from training import calibrate

@@ -37,7 +37,6 @@ sys.path.insert(0, ROOT)
 from training import data as data_mod, kinematics, train as train_mod  # noqa: E402
 from training.model import from_weights, losses  # noqa: E402
 from dance_synth_addon.core import features, melody, sampling, synth, weights as wmod  # noqa: E402
-from dance_synth_addon.core.skeleton import MELODY_JOINTS  # noqa: E402
 
 LEVEL_SIGMA_S = 0.5     # smoothing of requested and produced level in the melody loss
 WINDOW = 240            # frames per own take (8 s: 30 seed + 210 free)
@@ -103,25 +102,16 @@ def own_sample(rt, outputs, E):
     return (mu + ls.exp() * torch.from_numpy(E[:, 1:]))[:, rt.seed_frames - 1:]
 
 
-def melody_loss(rt, X, sample, req, style, level_sigma_s=LEVEL_SIGMA_S, from_fk=False):
+def melody_loss(rt, X, sample, req, style, level_sigma_s=LEVEL_SIGMA_S):
     """sample: the own takes' free frames from own_sample -> (loss, |torch sample - numpy sample| max,
-    produced/requested level ratio). from_fk: the level of the joints the frames' rotations and root
-    put where they are (what is shown and what melody r measures), not of their velocity features
-    (which a model can make faster than its rotations: salsa takes' shown level is 0.83-0.95 of it)."""
+    produced/requested level ratio)."""
     S = rt.seed_frames
     Dc = rt.D - 2
     gap = float((sample.detach() - torch.from_numpy(X[:, S:, :Dc])).abs().max())
-    if from_fk:
-        x = torch.cat([torch.from_numpy(X[:, S - 1:S, :Dc]), sample], 1)        # the seed's last frame first
-        x = x * torch.from_numpy(rt.std[:Dc]) + torch.from_numpy(rt.mean[:Dc])
-        pos, _ = kinematics.joint_positions(rt.skel, x.double(), MELODY_JOINTS)
-        step = (pos[:, 1:] - pos[:, :-1]) * rt.fps
-        level = step.square().sum(-1).add(1e-12).sqrt().sum(-1).float()             # (B, T') m/s
-    else:
-        sp = features.melody_speed_index(rt.skel)
-        v = sample[..., torch.from_numpy(sp.ravel())].view(*sample.shape[:2], *sp.shape)
-        v = v * torch.from_numpy(rt.std[sp]) + torch.from_numpy(rt.mean[sp])
-        level = v.norm(dim=-1).sum(-1)                                               # (B, T') m/s
+    sp = features.melody_speed_index(rt.skel)
+    v = sample[..., torch.from_numpy(sp.ravel())].view(*sample.shape[:2], *sp.shape)
+    v = v * torch.from_numpy(rt.std[sp]) + torch.from_numpy(rt.mean[sp])
+    level = v.norm(dim=-1).sum(-1)                                                   # (B, T') m/s
     sig = level_sigma_s * rt.fps
     want = torch.from_numpy(req[:, S:]).float()
     spread = float(rt.melody_stats[style]["std"])
@@ -222,8 +212,6 @@ def main(argv=None):
                          "style's training dances; 0: off, the shipped recipe)")
     ap.add_argument("--random-share", type=float, default=0.0,
                     help="share of iterations whose own takes are random dances (kinetic term only)")
-    ap.add_argument("--melody-from-fk", action="store_true",
-                    help="the melody loss reads the shown joints' speed (FK of the frames), not the velocity features")
     ap.add_argument("--styles", default="", help="comma-separated: data and own takes of these styles only")
     ap.add_argument("--style-columns-only", action="store_true",
                     help="train only --styles' control-conv columns (the other styles stay unchanged)")
@@ -277,8 +265,7 @@ def main(argv=None):
         m2["training"]["finetune_control"] = {
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": LEVEL_SIGMA_S, "window": WINDOW,
             **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "control_gain", "control_integral",
-                                                 "kinetic_weight", "random_share", "styles", "style_columns_only",
-                                                 "melody_from_fk")},
+                                                 "kinetic_weight", "random_share", "styles", "style_columns_only")},
             "kinetic_sigma": KINETIC_SIGMA,
             "history_tail": hist[-5:]}
         if "finetune_control" in meta.get("training", {}):      # started from fine-tuned weights
@@ -341,7 +328,7 @@ def main(argv=None):
             l_mel, ratio = torch.zeros(()), None
             gap = float((sample.detach() - torch.from_numpy(X[:, rt.seed_frames:, :rt.D - 2])).abs().max())
         else:
-            l_mel, gap, ratio = melody_loss(rt, X, sample, req, style, from_fk=a.melody_from_fk)
+            l_mel, gap, ratio = melody_loss(rt, X, sample, req, style)
         loss = l_data + a.melody_weight * l_mel
         kin = {}
         if a.kinetic_weight:
