@@ -241,7 +241,9 @@ def main(argv=None):
     from dance_synth_addon.core import synth
     m = synth.load_model()
     paths = plots(res, res["clips"], out_dir, m.skel, m.fps, m.seed_frames)
-    per_style = None if a.small else quality_styles.section(quality_styles.measure(m), 8, 30.0)
+    per_style = None
+    if not a.small:
+        per_style = quality_styles.section(quality_styles.measure(m), quality_styles.SEEDS, quality_styles.SECONDS)
     wall = time.time() - t0
     text = report(res, paths, wall)
     with open(os.path.join(out_dir, "RESULTS.md"), "w") as fh:

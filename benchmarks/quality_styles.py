@@ -35,6 +35,8 @@ SEAM_S = 1.5
 BELOW_M = 0.01
 
 
+SEEDS = 8                # 4 hid seams of 2.7-6.7x that 8 show
+SECONDS = 30.0
 BEGIN = "<!-- per-style section: benchmarks/quality_styles.py -->"
 END = "<!-- end of the per-style section -->"
 RESULTS = os.path.join(ROOT, "benchmarks", "RESULTS.md")
@@ -42,8 +44,8 @@ RESULTS = os.path.join(ROOT, "benchmarks", "RESULTS.md")
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=8)       # 4 hid seams of 2.7-6.7x that 8 show
-    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--seeds", type=int, default=SEEDS)
+    ap.add_argument("--seconds", type=float, default=SECONDS)
     ap.add_argument("--out", default=RESULTS, help="the file whose per-style section is (re)written")
     ap.add_argument("--weights", help="a weights file to judge instead of the bundled one")
     args = ap.parse_args()
@@ -52,7 +54,7 @@ def main():
     write_section(args.out, text)
 
 
-def measure(model, seeds=8, seconds=30.0, log=print):
+def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
     """-> [(style, results or None)]: every style's takes measured against its own real dances."""
     fps, skel = model.fps, model.skel
     dskel, seqs, _ = data_mod.load_dataset(fps, log=lambda *_: None)
@@ -124,10 +126,6 @@ def write_section(path, text):
         new = old.rstrip("\n") + ("\n\n" if old else "") + text + "\n"
     with open(path, "w") as f:
         f.write(new)
-
-
-def f2(v, digits=2):
-    return "-" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
 
 
 def ms(vals, fmt="{:.2f}"):

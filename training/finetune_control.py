@@ -102,12 +102,16 @@ def own_sample(rt, outputs, E):
     return (mu + ls.exp() * torch.from_numpy(E[:, 1:]))[:, rt.seed_frames - 1:]
 
 
+def torch_numpy_gap(rt, X, sample):
+    """|torch sample - numpy sample| max over the own takes' free frames (own_sample re-derives X)."""
+    return float((sample.detach() - torch.from_numpy(X[:, rt.seed_frames:, :rt.D - 2])).abs().max())
+
+
 def melody_loss(rt, X, sample, req, style, level_sigma_s=LEVEL_SIGMA_S):
-    """sample: the own takes' free frames from own_sample -> (loss, |torch sample - numpy sample| max,
-    produced/requested level ratio)."""
+    """sample: the own takes' free frames from own_sample -> (loss, torch_numpy_gap, produced/requested
+    level ratio)."""
     S = rt.seed_frames
-    Dc = rt.D - 2
-    gap = float((sample.detach() - torch.from_numpy(X[:, S:, :Dc])).abs().max())
+    gap = torch_numpy_gap(rt, X, sample)
     sp = features.melody_speed_index(rt.skel)
     v = sample[..., torch.from_numpy(sp.ravel())].view(*sample.shape[:2], *sp.shape)
     v = v * torch.from_numpy(rt.std[sp]) + torch.from_numpy(rt.mean[sp])
@@ -251,7 +255,8 @@ def main(argv=None):
         if not only:
             ap.error("--style-columns-only needs --styles")
         style_columns_only(model, meta, only)
-    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=a.lr)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(trainable, lr=a.lr)
     it, hist, wall0 = 0, [], 0.0
     if ck is not None:
         model.load_state_dict(ck["model"])
@@ -326,7 +331,7 @@ def main(argv=None):
         sample = own_sample(rt, out, E)
         if random:
             l_mel, ratio = torch.zeros(()), None
-            gap = float((sample.detach() - torch.from_numpy(X[:, rt.seed_frames:, :rt.D - 2])).abs().max())
+            gap = torch_numpy_gap(rt, X, sample)
         else:
             l_mel, gap, ratio = melody_loss(rt, X, sample, req, style)
         loss = l_data + a.melody_weight * l_mel
@@ -341,7 +346,7 @@ def main(argv=None):
             g["lr"] = a.lr * min(1.0, (it + 1) / 30.0)          # warm-up: Adam's moments start empty
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], cfg.grad_clip)
+        torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip)
         opt.step()
         it += 1
         row = {"iteration": it, "nll": parts["nll"], "bce": parts["bce"], "melody": float(l_mel.detach()),
