@@ -1,6 +1,8 @@
 """Quality per style, each against its own validation dances (never pooled), in random and music
 mode: FID_k (AIST++ kinetic features of 5 s windows, hop 1 s, against the style's training dances)
-as a ratio to the validation dances' own FID_k (x1 = as real as unseen real dances), foot skating
+as a ratio to the validation dances' own FID_k (x1 = as real as unseen real dances; the unit rests on
+1-3 validation dances, so beside it the same ratio for real training dances held out in groups of a
+take's window count and scored against the others shows how far real dances spread), foot skating
 and the supporting foot's slide (the lower foot's ball, at any height: the skating measure misses
 a foot held just over its threshold) as ratios to the validation dances', the seam (fastest joint
 in the first 1.5 s over the take's 99th percentile), frames with a foot more than 1 cm below the
@@ -36,6 +38,7 @@ BELOW_M = 0.01
 
 
 SEEDS = 8                # 4 hid seams of 2.7-6.7x that 8 show
+HELD_OUT_DRAWS = 40      # groups of held-out training dances per style
 SECONDS = 30.0
 BEGIN = "<!-- per-style section: benchmarks/quality_styles.py -->"
 END = "<!-- end of the per-style section -->"
@@ -54,6 +57,28 @@ def main():
     write_section(args.out, text)
 
 
+def held_out_real(train_windows, unit, n_windows, draws=HELD_OUT_DRAWS, seed=0):
+    """FID_k of real dances the reference does not hold, in the table's unit: `draws` times, training
+    dances drawn at random until they hold n_windows kinetic windows (a take's), scored against the
+    other training dances' windows; draws that leave fewer than n_windows behind are skipped.
+    train_windows: [(n_i, D)] per dance. -> (median, 10th, 90th percentile) or None."""
+    rng = np.random.default_rng(seed)
+    per = [w for w in train_windows if len(w)]
+    out = []
+    for _ in range(draws):
+        group, n = [], 0
+        for i in rng.permutation(len(per)):
+            group.append(i)
+            n += len(per[i])
+            if n >= n_windows:
+                break
+        rest = [per[j] for j in range(len(per)) if j not in group]
+        if n < n_windows or sum(len(w) for w in rest) < n_windows:
+            continue
+        out.append(E.frechet(np.concatenate([per[i] for i in group]), np.concatenate(rest)) / unit)
+    return tuple(float(v) for v in np.percentile(out, [50, 10, 90])) if out else None
+
+
 def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
     """-> [(style, results or None)]: every style's takes measured against its own real dances."""
     fps, skel = model.fps, model.skel
@@ -69,7 +94,8 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
             rows.append((style, None))
             continue
         train_pos = [E.decode_fk(dskel, d["features"])[0] for d in train]
-        ref = np.array([k for p in train_pos for k in E.kinetic_windows(p, fps)])
+        train_k = [np.array(E.kinetic_windows(p, fps)) for p in train_pos]
+        ref = np.concatenate([k for k in train_k if len(k)])
         val_pg = [E.decode_fk(dskel, d["features"]) for d in val]
         unit = E.frechet(np.array([k for p, _ in val_pg for k in E.kinetic_windows(p, fps)]), ref)
         real_skate = np.mean([skating(dskel, p, g, fps) for p, g in val_pg])
@@ -78,7 +104,9 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
         all_travel = real_travel + [travel(p, fps) for p in train_pos]
         real_below = np.mean(np.concatenate([lowest_foot(dskel, p, g) < -BELOW_M for p, g in val_pg]))
         real_jitter = np.median([dejitter.jitter_share(p, fps) for p, _ in val_pg])
-        res = {"unit": unit, "real_travel": real_travel,
+        # a take's windows: those after its seed frames (Motion.lead_in)
+        take_windows = int((seconds - model.seed_frames / fps - E.KINETIC_WINDOW_S) / E.KINETIC_HOP_S + 1e-6) + 1
+        res = {"unit": unit, "real_travel": real_travel, "held_out": held_out_real(train_k, unit, take_windows),
                "all_travel": (min(all_travel), max(all_travel)), "real_below": real_below, "n_val": len(val)}
         T = int(seconds * fps)
         for mode in ("random", "music"):
@@ -134,18 +162,20 @@ def ms(vals, fmt="{:.2f}"):
 
 
 def table(rows):
-    out = ["| style | mode | FID_k (x real) per seed | foot skating (x real) | support foot slide (x real) | "
+    out = ["| style | mode | FID_k (x real) per seed | held-out real dances' FID_k (x real; median, p10-p90) | foot skating (x real) | support foot slide (x real) | "
            "seam (x p99; median / max) | foot > 1 cm below floor | travel in 30 s, m (validation; all real) | 7-15 Hz jitter (x real) |",
-           "|---|---|---|---|---|---|---|---|---|"]
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for style, res in rows:
         if res is None:
-            out.append(f"| {style} | - | no validation dances | | | | | | |")
+            out.append(f"| {style} | - | no validation dances | | | | | | | |")
             continue
         for mode in ("random", "music"):
             r = res[mode]
             seams = [x["seam"] for x in r]
             fids = ", ".join(f"{x['fid_k']:.1f}" for x in r)
-            out.append(f"| {style} | {mode} | {fids} | {ms([x['skate'] for x in r])} | {ms([x['slide'] for x in r])} | "
+            h = res["held_out"]
+            held = "-" if h is None else f"{h[0]:.1f} ({h[1]:.1f}-{h[2]:.1f})"
+            out.append(f"| {style} | {mode} | {fids} | {held} | {ms([x['skate'] for x in r])} | {ms([x['slide'] for x in r])} | "
                        f"{np.median(seams):.2f} / {np.max(seams):.2f} | {ms([100 * x['below'] for x in r], '{:.1f}')} % "
                        f"(real {100 * res['real_below']:.1f} %) | {ms([x['travel'] for x in r], '{:.1f}')} "
                        f"({', '.join(f'{t:.1f}' for t in res['real_travel'])}; "

@@ -1,6 +1,7 @@
 """training/evaluate.py: each metric on inputs with a known answer, and the small evaluation mode
 end to end (the CI mode of benchmarks/quality.py): metrics finite, real beats noise."""
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -109,3 +110,29 @@ def test_small_evaluation_real_beats_noise():
             assert by["real"][k] < by["noise"][k], (style, k)
     music = [r for r in rows if r["method"] == "ours" and r["mode"] == "music"]
     assert music and all(np.isfinite(r["melody_r"]) and np.isfinite(r["hit_rate"]) for r in music)
+
+
+def _quality_styles():
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
+    import quality_styles
+    return quality_styles
+
+
+def test_held_out_real_is_near_one_when_every_dance_is_like_the_validation_ones():
+    qs = _quality_styles()
+    rng = np.random.default_rng(3)
+    dances = [rng.normal(size=(5, 6)) for _ in range(40)]          # groups of 5 dances: 25 windows
+    ref = np.concatenate(dances)
+    unit = np.median([E.frechet(rng.normal(size=(25, 6)), ref) for _ in range(20)])
+    med, lo, hi = qs.held_out_real(dances, unit, 25)
+    assert 0.6 < med < 1.6 and lo <= med <= hi
+    # a dance unlike the rest: the groups holding it out score far worse
+    odd = dances[:-1] + [rng.normal(3.0, 1.0, size=(5, 6))]
+    assert qs.held_out_real(odd, unit, 25)[2] > 3 * hi
+
+
+def test_held_out_real_needs_enough_windows_in_the_group_and_in_the_rest():
+    qs = _quality_styles()
+    rng = np.random.default_rng(4)
+    assert qs.held_out_real([rng.normal(size=(10, 4)) for _ in range(4)], 1.0, 25) is None
+    assert qs.held_out_real([rng.normal(size=(30, 4)), np.zeros((0, 4))], 1.0, 25) is None
