@@ -168,21 +168,6 @@ def kinetic_loss(rt, sample, ref, profile=False):
     return (diff ** 2).mean(), diff.detach()
 
 
-def keep_loss(model, teacher, x, c, m):
-    """Teacher-forced windows (x, c, mask m) of the styles a stage does not train -> the mean over
-    their frames of KL(teacher || model) of the Gaussian frame (nats, the NLL's unit) plus the contact
-    cross-entropy against the teacher's probabilities: the other styles held where the start
-    weights had them while the whole network trains."""
-    with torch.no_grad():
-        mu_t, ls_t, lg_t, _ = teacher(x, c)
-    mu, ls, lg, _ = model(x, c)
-    kl = ls - ls_t + 0.5 * ((2 * ls_t).exp() + (mu_t - mu) ** 2) / (2 * ls).exp() - 0.5
-    ce = F.binary_cross_entropy_with_logits(lg, torch.sigmoid(lg_t), reduction="none") \
-        - F.binary_cross_entropy_with_logits(lg_t, torch.sigmoid(lg_t), reduction="none")
-    w = m / m.sum().clamp_min(1.0)
-    return ((kl.mean(-1) + ce.mean(-1)) * w).sum()
-
-
 def style_columns_only(model, meta, styles):
     """Train only the named styles' columns of the control 1x1 convs: the style one-hot reaches the
     network through them alone, so every other style's takes stay bit for bit what they were.
@@ -234,9 +219,6 @@ def main(argv=None):
     ap.add_argument("--styles", default="", help="comma-separated: data and own takes of these styles only")
     ap.add_argument("--style-columns-only", action="store_true",
                     help="train only --styles' control-conv columns (the other styles stay unchanged)")
-    ap.add_argument("--keep-others", type=float, default=0.0,
-                    help="with --styles and the whole network training: x a loss holding the other styles' "
-                         "teacher-forced outputs to the start weights' (KL; 0: off)")
     ap.add_argument("--control-gain", type=float, default=RECIPE_GAIN,
                     help=f"control loop gain of the own takes (default {RECIPE_GAIN:g}, the shipped weights' recipe; "
                          f"synthesis runs {synth.CONTROL_GAIN:g})")
@@ -263,15 +245,12 @@ def main(argv=None):
     if ck is not None:                           # ... and trains (or exports) the same parameters
         a.styles = ck["args"].get("styles", "")
         a.style_columns_only = ck["args"].get("style_columns_only", False)
-        a.keep_others = ck["args"].get("keep_others", 0.0)
     base_tensors, meta = wmod.load(a.weights)
     model = from_weights(base_tensors, meta).train()
     cfg = model.cfg
     only = [st for st in a.styles.split(",") if st]
     if set(only) - set(cfg.styles):
         ap.error(f"--styles: not in the weights: {', '.join(sorted(set(only) - set(cfg.styles)))}")
-    if a.keep_others and (not only or a.style_columns_only):
-        ap.error("--keep-others needs --styles and the whole network training (not --style-columns-only)")
     if a.style_columns_only:
         if not only:
             ap.error("--style-columns-only needs --styles")
@@ -291,8 +270,7 @@ def main(argv=None):
         m2["training"]["finetune_control"] = {
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": LEVEL_SIGMA_S, "window": WINDOW,
             **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "control_gain", "control_integral",
-                                                 "kinetic_weight", "random_share", "styles", "style_columns_only",
-                                                 "keep_others")},
+                                                 "kinetic_weight", "random_share", "styles", "style_columns_only")},
             "kinetic_sigma": KINETIC_SIGMA,
             "history_tail": hist[-5:]}
         if "finetune_control" in meta.get("training", {}):      # started from fine-tuned weights
@@ -309,11 +287,6 @@ def main(argv=None):
     if cfg.beat_phase:
         train_mod.add_beat_phase(seqs, dskel, cfg.fps)
     train = [d for d in seqs if not d["valid"] and (not only or d["style"] in only)]
-    others = [d for d in seqs if not d["valid"] and d["style"] not in only] if a.keep_others else []
-    teacher = from_weights(base_tensors, meta) if others else None
-    if teacher is not None:
-        for p in teacher.parameters():
-            p.requires_grad_(False)
     # own-take windows per style: (sequence index, start), half-overlapping, training split only
     cands = {st: [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == st
                   for s in range(0, len(d["x"]) - WINDOW, WINDOW // 2)] for st in cfg.styles}
@@ -343,14 +316,6 @@ def main(argv=None):
         x = F.dropout(x, cfg.input_dropout, training=True)
         mu, ls, lg, _ = model(x, c)
         l_data, parts = losses(mu, ls, lg, y, m, cfg)
-        keep = {}
-        if others:
-            ko = train_mod.make_windows(others, cfg.seq_len, rng)
-            kx, kc, _, km = train_mod.batch_from(others, [ko[i] for i in rng.choice(len(ko), min(cfg.batch // 2, len(ko)),
-                                                                                   replace=False)], cfg, rng)
-            l_keep = keep_loss(model, teacher, kx, kc, km)
-            l_data = l_data + a.keep_others * l_keep
-            keep = {"keep": float(l_keep.detach())}
         # the melody loss on own takes of one style
         style = styles[int(rng.integers(len(styles)))]
         cand = cands[style]
@@ -385,7 +350,7 @@ def main(argv=None):
         opt.step()
         it += 1
         row = {"iteration": it, "nll": parts["nll"], "bce": parts["bce"], "melody": float(l_mel.detach()),
-               "level_ratio": ratio, "style": style, "random": random, **kin, **keep, "torch_numpy_gap": gap,
+               "level_ratio": ratio, "style": style, "random": random, **kin, "torch_numpy_gap": gap,
                "own_take_s": t_own, "minutes": (wall0 + time.time() - t_start) / 60.0}
         if it % a.eval_every == 0:
             model.eval()
