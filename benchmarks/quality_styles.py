@@ -104,8 +104,7 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
         all_travel = real_travel + [travel(p, fps) for p in train_pos]
         real_below = np.mean(np.concatenate([lowest_foot(dskel, p, g) < -BELOW_M for p, g in val_pg]))
         real_jitter = np.median([dejitter.jitter_share(p, fps) for p, _ in val_pg])
-        # a take's windows: those after its seed frames (Motion.lead_in)
-        take_windows = int((seconds - model.seed_frames / fps - E.KINETIC_WINDOW_S) / E.KINETIC_HOP_S + 1e-6) + 1
+        take_windows = int((seconds - E.KINETIC_WINDOW_S) / E.KINETIC_HOP_S + 1e-6) + 1   # a fresh take's
         res = {"unit": unit, "real_travel": real_travel, "held_out": held_out_real(train_k, unit, take_windows),
                "all_travel": (min(all_travel), max(all_travel)), "real_below": real_below, "n_val": len(val)}
         T = int(seconds * fps)
