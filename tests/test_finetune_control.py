@@ -66,3 +66,15 @@ def test_defaults_are_the_shipped_recipe():
         argparse.ArgumentParser.parse_args = orig
     assert (seen["lr"], seen["melody_weight"], seen["max_iterations"]) == (3e-5, 1.0, 249)
     assert (seen["control_gain"], seen["control_integral"]) == (FT.RECIPE_GAIN, FT.RECIPE_INTEGRAL)
+
+
+def test_finetune_with_the_kinetic_term_logs_it_finite(tiny_weights_path, tmp_path):
+    """The salsa stage's terms (kinetic, random own takes) run end to end: the reference from the
+    weights' skeleton, the term finite, random takes free of the melody loss."""
+    from training import finetune_control as FT
+    run = str(tmp_path / "kin")
+    FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--limit-seqs", "14", "--own-batch", "2",
+             "--eval-every", "100", "--max-iterations", "4", "--kinetic-weight", "1", "--random-share", "0.5"])
+    r = rows(run)
+    assert len(r) == 4 and all(np.isfinite(x["kinetic"]) and x["kinetic"] >= 0 for x in r)
+    assert all(x["melody"] == 0.0 for x in r if x["random"]) and all(x["torch_numpy_gap"] < 1e-3 for x in r)

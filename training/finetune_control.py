@@ -37,6 +37,7 @@ sys.path.insert(0, ROOT)
 from training import data as data_mod, kinematics, train as train_mod  # noqa: E402
 from training.model import from_weights, losses  # noqa: E402
 from dance_synth_addon.core import features, melody, sampling, synth, weights as wmod  # noqa: E402
+from dance_synth_addon.core.skeleton import Skeleton  # noqa: E402
 
 LEVEL_SIGMA_S = 0.5     # smoothing of requested and produced level in the melody loss
 WINDOW = 240            # frames per own take (8 s: 30 seed + 210 free)
@@ -139,7 +140,7 @@ def log_kinetic(skel, x, fps):
     return torch.log(kinematics.kinetic_features(_smooth_time(pos, KINETIC_SIGMA), fps) + 1e-6)
 
 
-def kinetic_reference(rt, seqs, styles, frames):
+def kinetic_reference(skel, fps, seqs, styles, frames):
     """Per style, the mean log kinetic features of its training dances' windows of `frames`, half-overlapping
     (mirrored copies included, as the model trains on them) -> {style: (3J,) tensor}."""
     out = {}
@@ -149,7 +150,7 @@ def kinetic_reference(rt, seqs, styles, frames):
                     for d in seqs if not d["valid"] and d["style"] == st
                     for s in range(0, len(d["features"]) - frames + 1, frames // 2)]
             if wins:
-                out[st] = log_kinetic(rt.skel, torch.stack(wins), rt.fps).mean(0).float()
+                out[st] = log_kinetic(skel, torch.stack(wins), fps).mean(0).float()
     return out
 
 
@@ -291,7 +292,8 @@ def main(argv=None):
     cands = {st: [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == st
                   for s in range(0, len(d["x"]) - WINDOW, WINDOW // 2)] for st in cfg.styles}
     styles = [st for st in cfg.styles if cands[st] and (not only or st in only)]
-    kin_ref = kinetic_reference(runtime_model(model, base_tensors, meta), seqs, styles, WINDOW - cfg.seed_frames) \
+    kin_ref = kinetic_reference(Skeleton.from_dict(meta["skeleton"]), float(meta["fps"]), seqs, styles,
+                                WINDOW - cfg.seed_frames) \
         if a.kinetic_weight else {}
     rng = np.random.default_rng(1000 + it)
     torch.manual_seed(1000 + it)                          # input dropout: repeatable runs

@@ -41,6 +41,8 @@ class HingeLeg:
         self.M = np.maximum(np.hypot(Q, R), 1e-12)
         self.phi = np.arctan2(R, Q)
         self.bend_in = _bend(h, -self.u, w)
+        # the hip-ankle distance at the hinge's full stretch (soft solves ease towards it)
+        self.reach = np.sqrt(np.maximum(self.lu ** 2 + self.lw ** 2 - 2.0 * (self.P - self.M), 1e-4))
 
     def solve(self, t, eps=1e-4, soft=0.0):
         """The knee turns about the hinge that bring the hip-ankle distance to |t - a| (clipped to
@@ -50,7 +52,7 @@ class HingeLeg:
         (soft_distance), so a target at or past full stretch leaves the knee a little bent."""
         L = np.linalg.norm(t - self.a, axis=-1)
         if soft > 0:
-            L = soft_distance(L, np.sqrt(np.maximum(self.lu ** 2 + self.lw ** 2 - 2.0 * (self.P - self.M), eps)), soft)
+            L = soft_distance(L, self.reach, soft)
         L = np.clip(L, eps, self.lu + self.lw - eps)
         K = 0.5 * (self.lu ** 2 + self.lw ** 2 - L ** 2)        # u . w(theta) that gives the distance L
         gamma = np.arccos(np.clip((K - self.P) / self.M, -1.0, 1.0))
