@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from dance_synth_addon.core import audio, beats, beatsync, melody, midi, quat, synth
+from dance_synth_addon.core import audio, beats, beatsync, melody, midi, quat, retime, synth
 from dance_synth_addon.core.errors import MelodyError
 
 librosa = pytest.importorskip("librosa", reason="librosa is the reference beat tracker")
@@ -242,29 +242,28 @@ def test_phase_channels_turn_once_per_beat_and_are_off_without_beats():
     assert not phase_channels([1.0], 50, fps).any() and phase_channels([1.0], 50, fps).shape == (50, 2)
 
 
-def test_steered_line_dips_on_each_step_and_keeps_its_level():
-    fps = 30.0
-    line = np.full(120, 2.0)
-    out = beatsync.steer(line, [1.0, 2.0, 3.0], fps)
-    d = beatsync.STEER_DEPTH
-    assert np.allclose(out[[30, 60, 90]], 2.0 * (1 - d)) and np.allclose(out[[45, 75]], 2.0 * (1 + d))
-    assert np.isclose(out[30:90].mean(), 2.0, atol=1e-3)
-    assert np.allclose(beatsync.steer(line, [1.0, 2.0, 3.0], fps, strength=0.5)[30], 2.0 * (1 - d / 2))
-    assert np.array_equal(beatsync.steer(line, [1.0, 2.0], fps, strength=0.0), line)
-    assert np.array_equal(beatsync.steer(line, [1.0], fps), line)       # one step: no spacing to follow
-
-
-def test_melody_take_is_steered_onto_the_beats_not_retimed(tiny_model):
-    """With a melody, Beat Sync changes what the control asks for and then only nudges the take's
-    timing: the user's line stays the requested one (melody r is measured against it)."""
+def test_melody_take_is_nudged_onto_the_steps_by_at_most_its_reach(tiny_model):
+    """With a melody, Beat Sync only re-times the sampled take, each shown frame a pose of the same
+    take at most NUDGE_REACH_S away: the user's line stays the requested one (melody r is measured
+    against it)."""
     fps = tiny_model.fps
     grid = beats.grid(110.0, 12.0)
     line = np.sin(np.arange(int(10 * fps)) / fps) + 2.0
-    off, on = (synth.generate("waltz", 10.0, seed=1, model=tiny_model, melody=line, beats=grid, beat_sync=s)[0]
-               for s in (0.0, 1.0))
-    assert on.info["beat_mode"] == "steered" and on.info["beat_pattern"] and "beat_mode" not in off.info
-    assert np.array_equal(on.requested, off.requested)
-    S = tiny_model.seed_frames
-    assert not np.allclose(on.local_rot[S + 10:], off.local_rot[S + 10:])
+    # a continuation (no lead-in cut, so no start offset taken from a re-timed frame), feet and
+    # stage left alone: the warp is all that differs
+    kw = dict(model=tiny_model, melody=line, beats=grid, foot_lock=False, keep_on_stage=False,
+              seed_motion=tiny_model.seed_clips("waltz")[0])
+    off, on = (synth.generate("waltz", 10.0, seed=1, beat_sync=s, **kw)[0] for s in (0.0, 1.0))
+    assert on.info["beat_mode"] == "nudged" and on.info["beat_pattern"] and "beat_mode" not in off.info
+    assert on.info["beat_anchors"] > 0 and np.array_equal(on.requested, off.requested)
+    assert not np.allclose(on.root_pos, off.root_pos)
+    # the off take's root path, densely: every frame of the nudged take lies on it within the reach
+    r = int(np.ceil(beatsync.NUDGE_REACH_S * fps))
+    fine = np.arange(0, off.frames - 1 + 1e-9, 0.01)
+    path = retime.at_frames(off.local_rot, off.root_pos, fine)[1]
+    tol = 0.6 * np.linalg.norm(np.diff(path, axis=0), axis=-1).max()    # over half a grid step at the fastest
+    for t in range(0, on.frames, 7):
+        near = np.abs(fine - t) <= r + 0.01
+        assert np.min(np.linalg.norm(path[near] - on.root_pos[t], axis=-1)) < tol + 1e-9, t
     random = synth.generate("waltz", 10.0, seed=1, model=tiny_model, beats=grid, beat_sync=1.0)[0]
     assert random.info["beat_mode"] == "re-timed"

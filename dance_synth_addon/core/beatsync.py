@@ -1,14 +1,14 @@
 """Beat sync: motion beats (the local minima of the joint speed, as Bailando's beat-alignment
 score reads them) on the music's beats, in the style's count.
 
-A melody-driven take is steered while it is sampled (steer): the requested melody line dips a
-little on each step and rises between them, so the control itself asks for a step's slow moment
-on the beat. After sampling the take is re-timed (sync): a time warp that moves motion beats
-onto the nearest steps, within a bounded local tempo change (poses slerped between neighbouring
-frames; synth locks the feet after it). The warp shifts the dance against its control and scales
-its speed by the local tempo change, which costs melody r, while steering alone costs realism
-(FID_k), so a steered take is moved at most STEERED_REACH_S; a random take, with no melody to
-steer, by up to half a step (benchmarks/beats.py measures both).
+After sampling, a take is re-timed (sync): a time warp that moves its motion beats onto the
+nearest steps, within a bounded local tempo change (poses by cubics through the neighbouring
+frames, core.retime; synth locks the feet after it). The warp shifts the dance against its
+control and scales its speed by the local tempo change, which costs melody r, so a melody-driven
+take is moved at most NUDGE_REACH of the step spacing and NUDGE_REACH_S; a random take, with no
+melody to keep, by up to half a step (benchmarks/beats.py measures both). The take is not steered
+while it is sampled: asking the control for a slow moment on each step lands more steps but costs
+realism (FID_k x1.1-1.4 against x0.9-1.1 for the warp alone) and melody r (docs/experiments.md).
 
 The training dances are only weakly locked to their music's beats (DESIGN.md), so the model does
 not step on the beat by itself. Where the steps land: the style's own count (STEP_PATTERNS) when
@@ -22,9 +22,8 @@ from . import melody, retime
 from .beats import as_beats
 
 MAX_STRETCH = 1.25        # local tempo change at most 25 % faster or slower
-STEER_DEPTH = 0.15        # steering: the requested level x (1 - depth) on a step, x (1 + depth) between
-STEERED_REACH = 0.2       # a steered take's motion beat moves at most this share of the step spacing ...
-STEERED_REACH_S = 0.12    # ... and at most this far (s)
+NUDGE_REACH = 0.3         # a melody-driven take's motion beat moves at most this share of the step spacing ...
+NUDGE_REACH_S = 0.18      # ... and at most this far (s)
 BEAT_SMOOTH_S = 5.0 / 60.0   # Bailando smooths the joint speed with sigma = 5 frames at 60 fps
 # style: (beats per bar, where in the bar a step lands (beats from the downbeat), the count's name)
 STEP_PATTERNS = {
@@ -58,15 +57,6 @@ def phase_channels(beat_times, n_frames, fps):
     phi = (t - b[i]) / (b[i + 1] - b[i])       # < 0 before the first beat, > 1 after the last
     out[:, 0], out[:, 1] = np.sin(2 * np.pi * phi), np.cos(2 * np.pi * phi)
     return out
-
-
-def steer(line, step_times, fps, strength=1.0):
-    """The requested melody line (T,) modulated once per step: x (1 - STEER_DEPTH * strength) on
-    each step time, x (1 + ...) halfway between, following the steps' own spacing (phase_channels);
-    unchanged with fewer than two steps. strength 0..1 (Beat Sync)."""
-    line = np.asarray(line, np.float64)
-    cos = phase_channels(step_times, len(line), fps)[:, 1]
-    return line * (1.0 - STEER_DEPTH * float(np.clip(strength, 0.0, 1.0)) * cos)
 
 
 def _in_bar(beats, places):
@@ -167,8 +157,8 @@ def sync(local_rot, root_pos, contacts, pos, fps, music_beats, strength=1.0, sta
          steps=None):
     """A take (and its world positions, for its motion beats) re-timed onto music_beats
     (core.beats.Beats or beat times, s of take time) in the style's count (target_beats), or onto
-    steps = (times, name), the steps a steered take was sampled towards, moving its motion beats
-    at most STEERED_REACH of their spacing and STEERED_REACH_S. strength 0..1 scales the warp
+    steps = (times, name), a melody-driven take's steps chosen before it was sampled, moving its
+    motion beats at most NUDGE_REACH of their spacing and NUDGE_REACH_S. strength 0..1 scales the warp
     (0: unchanged). -> (rot, root, contacts, info)."""
     T = local_rot.shape[0]
     duration = (T - 1) / fps
@@ -177,7 +167,7 @@ def sync(local_rot, root_pos, contacts, pos, fps, music_beats, strength=1.0, sta
     if steps is not None:
         targets, pattern = steps
         spacing = float(np.median(np.diff(targets))) if len(targets) > 1 else 0.5
-        reach = min(STEERED_REACH * spacing, STEERED_REACH_S)
+        reach = min(NUDGE_REACH * spacing, NUDGE_REACH_S)
     else:
         targets, pattern = target_beats(music_beats, mo, style)
     tau, src = warp_map(mo, targets, duration, start=start_s, reach=reach)

@@ -1,5 +1,6 @@
-"""Resample a motion to another frame rate (the bake writes at the scene's fps): rotations by
-slerp, root and contacts linearly (contacts re-thresholded)."""
+"""Resample a motion to another frame rate (the bake writes at the scene's fps) or at any
+fractional frame positions (Beat Sync's time warp): rotations and root by Catmull-Rom cubics,
+contacts linearly (re-thresholded)."""
 import numpy as np
 
 from . import quat
@@ -19,17 +20,35 @@ def resample(local_rot, root_pos, fps_in, fps_out, contacts=None):
     return at_frames(local_rot, root_pos, frame_times(local_rot.shape[0], fps_in, fps_out), contacts)
 
 
+def catmull_rom_weights(a):
+    """(n, 4) weights of the points before, at, after and two after frame i0 for the uniform
+    Catmull-Rom cubic at fraction a (n,) of the way from i0 to i0 + 1: through the frames, with
+    their central-difference slopes."""
+    a = np.asarray(a, np.float64)[:, None]
+    a2, a3 = a * a, a * a * a
+    return 0.5 * np.concatenate([-a3 + 2 * a2 - a, 3 * a3 - 5 * a2 + 2, -3 * a3 + 4 * a2 + a, a3 - a2], axis=1)
+
+
 def at_frames(local_rot, root_pos, frames, contacts=None):
-    """The motion at fractional source-frame positions (n,), clipped to the take: rotations by
-    slerp, the root linearly, contacts linearly and re-thresholded (None if not given)."""
+    """The motion at fractional source-frame positions (n,), clipped to the take: the root and the
+    rotations by Catmull-Rom cubics through the neighbouring four frames (rotations in the tangent
+    space of frame i0: the log of each neighbour relative to it), contacts linearly and
+    re-thresholded (None if not given). A linear or slerp blend would average two frames wherever
+    a position falls between them, a low-pass that changes from frame to frame under a time warp
+    (half of a 10 Hz motion gone at half-way)."""
     T = local_rot.shape[0]
     s = np.clip(np.asarray(frames, np.float64), 0.0, T - 1.0)
     i0 = np.minimum(np.floor(s).astype(np.int64), T - 1)
-    i1 = np.minimum(i0 + 1, T - 1)
     a = s - i0
-    q = quat.slerp(local_rot[i0], local_rot[i1], np.broadcast_to(a[:, None], (len(s), local_rot.shape[1])))
-    p = root_pos[i0] * (1 - a[:, None]) + root_pos[i1] * a[:, None]
+    idx = np.clip(i0[:, None] + np.arange(-1, 3)[None, :], 0, T - 1)               # (n, 4)
+    w = catmull_rom_weights(a)                                                     # (n, 4)
+    p = np.einsum("nk,nkc->nc", w, root_pos[idx])
+    q = quat.continuity(local_rot, axis=0)
+    base = q[i0]                                                                   # (n, J, 4)
+    rel = quat.log(quat.mul(quat.inv(base)[:, None], q[idx]))                      # (n, 4, J, 3)
+    out = quat.mul(base, quat.exp(np.einsum("nk,nkjc->njc", w, rel)))
     c = None
     if contacts is not None:
+        i1 = np.minimum(i0 + 1, T - 1)
         c = ((contacts[i0] * (1 - a[:, None]) + contacts[i1] * a[:, None]) >= 0.5).astype(np.float64)
-    return quat.continuity(q, axis=0), p, c
+    return quat.continuity(quat.normalize(out), axis=0), p, c

@@ -26,7 +26,7 @@ class Settings:
     of its leaky integral. noise_follow: how much the melody error widens or narrows the sampling
     (0 = the temperature throughout). melody_source: "curve" (drawn: mapped linearly) or "music"
     (audio/MIDI: mapped by rank). beat_sync: 0..1, how far the take is put on the music's beats
-    (core.beatsync: a melody-driven take steered by its control and nudged, a random one re-timed; 0 = off;
+    (core.beatsync: a melody-driven take nudged onto the steps, a random one re-timed; 0 = off;
     needs beats passed to generate); above 0, weights with the beat-phase input are also told
     the beat while sampling.
     keep_on_stage: ease the slow wandering into the style's floor area (core.stage; False: free).

@@ -116,9 +116,8 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     of joint speed, modern; without the clip and 0.5 s after it 1.3x at most). A take from a
     seed motion (a continuation) begins with those frames (Motion.lead_in).
     beats: the music's core.beats.Beats (or beat times alone), s from the take's start, for
-    settings.beat_sync: a melody-driven take is steered onto the steps while sampled and nudged
-    onto them after, a random one re-timed (core.beatsync); with the downbeats known the steps
-    follow the style's count.
+    settings.beat_sync: a take is re-timed onto the steps after it is sampled, a melody-driven one
+    only nudged (core.beatsync); with the downbeats known the steps follow the style's count.
     take: None for takes 1..`takes`, or one take number: that take alone, the same dance as in
     the batch. Each take has its own random stream (seed, take number) and runs alone (batch 1)
     with one BLAS thread (core.blas), so its floats do not depend on the batch, on which other
@@ -151,10 +150,9 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
         beats = beats.shifted(-lead / model.fps)
     steps = phase = None
     if target is not None and _syncing(beats, st):
-        # the steps in the style's count: the control asks for them (steer); weights with the
-        # beat-phase input are also told the phase
+        # the steps in the style's count, chosen by its typical step (the take is nudged onto
+        # them); weights with the beat-phase input are also told their phase
         steps = beatsync.target_beats(beats, None, style, step_s=model.step_interval.get(style, STEP_S))
-        followed = beatsync.steer(followed, steps[0], model.fps, st.beat_sync)
         if model.beat_phase:
             phase = beatsync.phase_channels(steps[0], T + lead, model.fps)
     out = []
@@ -195,7 +193,7 @@ def _seeded_frames(model, style, T, seed_motion, rng):
 
 def _motion(model, style, seed, k, X, target, st, beats=None, steps=None, lead=0):
     """Normalised frames (T, D) of take k -> Motion (decoded, jitter-filtered, seam inertialized, re-timed onto
-    the beats (steps: the steps a steered take was sampled towards), its first `lead` frames cut
+    the beats (steps: a melody-driven take's, chosen before sampling), its first `lead` frames cut
     and its start put over the origin, kept on its style's stage (core.stage), feet locked,
     melody line measured). Non-finite frames (weights that blow up) are an error, never a file
     full of nan."""
@@ -212,12 +210,12 @@ def _motion(model, style, seed, k, X, target, st, beats=None, steps=None, lead=0
     rot, root = seam.inertialize(rot, root, model.seed_frames, model.fps)     # no pop at the seed's end
     beats = beats_mod.as_beats(beats)
     if _syncing(beats, st):
-        # re-timed onto the beats: a steered take (steps) only nudged, a random one by up to half a step
+        # re-timed onto the beats: a melody-driven take (steps) only nudged, a random one by up to half a step
         pos = skeleton.fk(model.skel, rot, root)[0]
         rot, root, contacts, sync_info = beatsync.sync(rot, root, contacts, pos, model.fps, beats, st.beat_sync,
                                                        start_s=model.seed_frames / model.fps, style=style,
                                                        steps=steps)
-        info.update(sync_info, beat_mode="re-timed" if steps is None else "steered")
+        info.update(sync_info, beat_mode="re-timed" if steps is None else "nudged")
     if lead:
         rot, root, contacts = rot[lead:], root[lead:].copy(), contacts[lead:]
         root[:, [0, 2]] -= root[0, [0, 2]]
