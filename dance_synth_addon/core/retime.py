@@ -44,9 +44,12 @@ def at_frames(local_rot, root_pos, frames, contacts=None):
     w = catmull_rom_weights(a)                                                     # (n, 4)
     p = np.einsum("nk,nkc->nc", w, root_pos[idx])
     q = quat.continuity(local_rot, axis=0)
-    base = q[i0]                                                                   # (n, J, 4)
-    rel = quat.log(quat.mul(quat.inv(base)[:, None], q[idx]))                      # (n, 4, J, 3)
-    out = quat.mul(base, quat.exp(np.einsum("nk,nkjc->njc", w, rel)))
+    # the neighbours' logs once per source frame used (an fps change reuses each for several)
+    src, back = np.unique(i0, return_inverse=True)
+    nb = np.clip(src[:, None] + np.array([-1, 1, 2])[None, :], 0, T - 1)           # (u, 3)
+    rel = quat.log(quat.mul(quat.inv(q[src])[:, None], q[nb]))                     # (u, 3, J, 3)
+    v = np.einsum("nk,nkjc->njc", w[:, [0, 2, 3]], rel[back])                      # frame i0's own log is 0
+    out = quat.mul(q[i0], quat.exp(v))
     c = None
     if contacts is not None:
         i1 = np.minimum(i0 + 1, T - 1)
