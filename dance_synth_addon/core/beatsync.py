@@ -7,8 +7,9 @@ frames, core.retime; synth locks the feet after it). The warp shifts the dance a
 control and scales its speed by the local tempo change, which costs melody r, so a melody-driven
 take is moved at most NUDGE_REACH of the step spacing and NUDGE_REACH_S; a random take, with no
 melody to keep, by up to half a step (benchmarks/beats.py measures both). The take is not steered
-while it is sampled: asking the control for a slow moment on each step lands more steps but costs
-realism (FID_k x1.1-1.4 against x0.9-1.1 for the warp alone) and melody r (docs/experiments.md).
+while it is sampled: asking the control for a slow moment on each step landed more steps but cost
+realism (12 seeds: FID_k x1.30 rumba, x1.41 waltz against x0.98 / x0.93 for the warp alone;
+docs/experiments.md).
 
 The training dances are only weakly locked to their music's beats (DESIGN.md), so the model does
 not step on the beat by itself. Where the steps land: the style's own count (STEP_PATTERNS) when
