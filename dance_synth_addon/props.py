@@ -75,8 +75,8 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
                                 description="Keep the dancer within the floor area its style's dances use; "
                                             "off: let it travel")
     beat_sync: FloatProperty(name="Beat Sync", default=1.0, min=0.0, max=1.0,
-                             description="Put the dance's steps on the music's beats: the melody control asks for them, "
-                                         "then the take is nudged in time (0: off). "
+                             description="Put the dance's steps on the music's beats: the take is nudged in time, "
+                                         "at most 0.18 s with a melody (0: off). "
                                          "Audio and MIDI use the song's beats; a drawn curve uses the song's beats "
                                          "if one is loaded, else the Tempo")
     beats_json: StringProperty(name="Beats", description="The loaded song's beats (JSON: times in s, tempo, "
