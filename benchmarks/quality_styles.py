@@ -9,7 +9,8 @@ in the first 1.5 s over the take's 99th percentile), frames with a foot more tha
 floor, and travel (farthest from the start within 30 s) beside the validation dances' and the range
 of all the style's real dances (training ones too: one or two validation dances are not a range;
 modern and salsa dances are 4-21 s long, so theirs is a lower bound for 30 s), and jitter (the
-share of joint-velocity power at 7-15 Hz, core.dejitter) as a ratio to the validation dances'.
+share of joint-velocity power at 7-15 Hz, core.dejitter) as a ratio to the validation dances', and
+snaps: frames in which some bone's direction turns more than 45 degrees from the frame before.
 Mean and spread over seeds.
 Music mode: the validation dance's own song where the data has audio (Tang: waltz, rumba,
 cha-cha), else (CMU modern, salsa: no audio) the validation dance's own melody line, a held-out
@@ -35,6 +36,7 @@ from training.evaluate import foot_points, lowest_foot, skating, travel  # noqa:
 
 SEAM_S = 1.5
 BELOW_M = 0.01
+SNAP_DEG = 45.0          # a joint turning this far between two frames (30 fps) is a snap on screen
 
 
 SEEDS = 8                # 4 hid seams of 2.7-6.7x that 8 show
@@ -55,6 +57,19 @@ def main():
     text = section(measure(synth.load_model(args.weights), args.seeds, args.seconds), args.seeds, args.seconds)
     print(text)
     write_section(args.out, text)
+
+
+def snaps(skel, pos):
+    """Frames (per 1,000) in which some bone (parent joint to joint, world positions (T, J, 3))
+    turns more than SNAP_DEG from the frame before, and the largest such turn (degrees). Bone
+    directions, not joint rotations: a twist about the bone does not move the figure, and the
+    real dances' rotations hold such twist flips (up to 180 degrees between frames)."""
+    par = np.asarray(skel.parents)
+    j = np.where(par >= 0)[0]
+    b = pos[:, j] - pos[:, par[j]]
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-9)
+    turn = np.degrees(np.arccos(np.clip(np.sum(b[1:] * b[:-1], axis=-1), -1.0, 1.0))).max(axis=1)
+    return 1000.0 * float(np.mean(turn > SNAP_DEG)), float(turn.max())
 
 
 def held_out_real(train_windows, unit, n_windows, draws=HELD_OUT_DRAWS, seed=0):
@@ -104,9 +119,11 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
         all_travel = real_travel + [travel(p, fps) for p in train_pos]
         real_below = np.mean(np.concatenate([lowest_foot(dskel, p, g) < -BELOW_M for p, g in val_pg]))
         real_jitter = np.median([dejitter.jitter_share(p, fps) for p, _ in val_pg])
+        real_snaps = [snaps(dskel, p) for p, _ in val_pg]
         take_windows = int((seconds - E.KINETIC_WINDOW_S) / E.KINETIC_HOP_S + 1e-6) + 1   # a fresh take's
         res = {"unit": unit, "real_travel": real_travel, "held_out": held_out_real(train_k, unit, take_windows),
-               "all_travel": (min(all_travel), max(all_travel)), "real_below": real_below, "n_val": len(val)}
+               "all_travel": (min(all_travel), max(all_travel)), "real_below": real_below, "n_val": len(val),
+               "real_snaps": (float(np.mean([r[0] for r in real_snaps])), max(r[1] for r in real_snaps))}
         T = int(seconds * fps)
         for mode in ("random", "music"):
             per_seed = []
@@ -129,7 +146,8 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
                                  "seam": E.seam_ratio(pos, fps, SEAM_S),
                                  "below": float(np.mean(lowest_foot(skel, pos, grot) < -BELOW_M)),
                                  "travel": travel(pos, fps),
-                                 "jitter": dejitter.jitter_share(pos[m.lead_in:], fps) / real_jitter})
+                                 "jitter": dejitter.jitter_share(pos[m.lead_in:], fps) / real_jitter,
+                                 "snaps": snaps(skel, pos[m.lead_in:])})
             res[mode] = per_seed
         rows.append((style, res))
         log(f"{style} done")
@@ -162,11 +180,12 @@ def ms(vals, fmt="{:.2f}"):
 
 def table(rows):
     out = ["| style | mode | FID_k (x real) per seed | held-out real dances' FID_k (x real; median, p10-p90) | foot skating (x real) | support foot slide (x real) | "
-           "seam (x p99; median / max) | foot > 1 cm below floor | travel in 30 s, m (validation; all real) | 7-15 Hz jitter (x real) |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+           "seam (x p99; median / max) | foot > 1 cm below floor | travel in 30 s, m (validation; all real) | 7-15 Hz jitter (x real) "
+           f"| frames with a bone turning > {SNAP_DEG:g} deg, per 1,000 (largest turn; real) |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for style, res in rows:
         if res is None:
-            out.append(f"| {style} | - | no validation dances | | | | | | | |")
+            out.append(f"| {style} | - | no validation dances | | | | | | | | |")
             continue
         for mode in ("random", "music"):
             r = res[mode]
@@ -178,7 +197,9 @@ def table(rows):
                        f"{np.median(seams):.2f} / {np.max(seams):.2f} | {ms([100 * x['below'] for x in r], '{:.1f}')} % "
                        f"(real {100 * res['real_below']:.1f} %) | {ms([x['travel'] for x in r], '{:.1f}')} "
                        f"({', '.join(f'{t:.1f}' for t in res['real_travel'])}; "
-                       f"{res['all_travel'][0]:.1f}-{res['all_travel'][1]:.1f}) | {ms([x['jitter'] for x in r])} |")
+                       f"{res['all_travel'][0]:.1f}-{res['all_travel'][1]:.1f}) | {ms([x['jitter'] for x in r])} | "
+                       f"{np.mean([x['snaps'][0] for x in r]):.1f} ({max(x['snaps'][1] for x in r):.0f} deg; real "
+                       f"{res['real_snaps'][0]:.1f}, {res['real_snaps'][1]:.0f} deg) |")
     return out
 
 

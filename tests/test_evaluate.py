@@ -136,3 +136,20 @@ def test_held_out_real_needs_enough_windows_in_the_group_and_in_the_rest():
     rng = np.random.default_rng(4)
     assert qs.held_out_real([rng.normal(size=(10, 4)) for _ in range(4)], 1.0, 25) is None
     assert qs.held_out_real([rng.normal(size=(30, 4)), np.zeros((0, 4))], 1.0, 25) is None
+
+
+def test_snaps_count_bones_that_jump_not_twists_about_them():
+    from dance_synth_addon.core import quat
+    from dance_synth_addon.core.skeleton import fk
+    qs = _quality_styles()
+    skel = Skeleton.default()
+    T, J = 40, len(skel.names)
+    rot = np.tile(quat.identity((1,)), (T, J, 1))
+    foot = skel.index["LeftFoot"]
+    lateral = np.cross([0.0, 1.0, 0.0], skel.offsets[skel.index["LeftToe"]])
+    lateral /= np.linalg.norm(lateral)
+    rot[20:, foot] = quat.from_axis_angle(lateral, np.radians(100.0))     # the foot flips in one frame
+    twist = skel.offsets[skel.index["LeftHand"]] / np.linalg.norm(skel.offsets[skel.index["LeftHand"]])   # the forearm bone
+    rot[10:, skel.index["LeftForeArm"]] = quat.from_axis_angle(twist, np.radians(170.0))  # about the forearm's own bone: no move
+    rate, worst = qs.snaps(skel, fk(skel, rot, np.zeros((T, 3)))[0])
+    assert np.isclose(rate, 1000.0 / (T - 1)) and 99.0 < worst < 101.0
