@@ -36,7 +36,7 @@ from training.evaluate import foot_points, lowest_foot, skating, travel  # noqa:
 
 SEAM_S = 1.5
 BELOW_M = 0.01
-SNAP_DEG = 45.0          # a joint turning this far between two frames (30 fps) is a snap on screen
+SNAP_DEG = 45.0          # a bone turning this far between two frames (30 fps) is a snap on screen
 
 
 SEEDS = 8                # 4 hid seams of 2.7-6.7x that 8 show
@@ -101,6 +101,7 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
     songs = {}
     for song, name, y in data_mod.tang_songs(seqs, valid=True, sr=22050):
         songs[song] = melody.music_melody_line(y, 22050, fps)
+    take_windows = int((seconds - E.KINETIC_WINDOW_S) / E.KINETIC_HOP_S + 1e-6) + 1   # a fresh take's
     rows = []
     for style in model.styles:
         val = [d for d in seqs if d["style"] == style and d["valid"] and not d["mirrored"]]
@@ -120,7 +121,6 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
         real_below = np.mean(np.concatenate([lowest_foot(dskel, p, g) < -BELOW_M for p, g in val_pg]))
         real_jitter = np.median([dejitter.jitter_share(p, fps) for p, _ in val_pg])
         real_snaps = [snaps(dskel, p) for p, _ in val_pg]
-        take_windows = int((seconds - E.KINETIC_WINDOW_S) / E.KINETIC_HOP_S + 1e-6) + 1   # a fresh take's
         res = {"unit": unit, "real_travel": real_travel, "held_out": held_out_real(train_k, unit, take_windows),
                "all_travel": (min(all_travel), max(all_travel)), "real_below": real_below, "n_val": len(val),
                "real_snaps": (float(np.mean([r[0] for r in real_snaps])), max(r[1] for r in real_snaps))}
