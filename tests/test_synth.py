@@ -569,3 +569,31 @@ def test_fresh_take_starts_after_its_seed_clip_and_a_continuation_with_its_seed(
     assert c.frames == int(round(4.0 * fps)) and c.lead_in == S
     d_rot = features.decode(tiny_model.skel, seed.astype(np.float64))[0]
     assert np.allclose(np.abs(np.sum(c.local_rot[:S] * d_rot, -1)), 1.0, atol=1e-5)
+
+
+def test_foot_lock_turns_a_foot_pointing_through_the_floor_smoothly():
+    """A free foot that pitches through pointing straight down (40 to 140 degrees, 5 a frame) with
+    its ankle low: its toes pass under the floor. Pitching the foot up kept the toes' horizontal
+    direction, which flips from front to back as they pass under the ankle (121 degrees in a frame,
+    rumba); the foot rises with its leg instead, keeping its turn."""
+    T = 21
+    skel, rot, root = standing(T)
+    i = skel.index
+    root[:, 1] = skel.rest_hips_height()
+    rot[:, i["LeftFoot"]] = quat.from_axis_angle(np.broadcast_to([1.0, 0.0, 0.0], (T, 3)),
+                                                 np.radians(np.linspace(40.0, 140.0, T)))
+    contacts = np.zeros((T, 2))
+
+    def foot(r):
+        p, g = fk(skel, r, root)
+        tip = p[:, i["LeftToe"]] + quat.rotate(g[:, i["LeftToe"]], np.broadcast_to(skel.tips["LeftToe"], (T, 3)))
+        d = p[:, i["LeftToe"]] - p[:, i["LeftFoot"]]
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        turn = np.degrees(np.arccos(np.clip(np.sum(d[1:] * d[:-1], -1), -1.0, 1.0)))
+        return np.minimum(p[:, i["LeftToe"], 1], tip[:, 1]).min(), turn.max()
+
+    low0, turn0 = foot(rot)
+    low, turn = foot(footlock.lock_feet(skel, rot, root, contacts))
+    print(f"lowest toe {100 * low0:.1f} -> {100 * low:.1f} cm, largest foot turn {turn0:.1f} -> {turn:.1f} deg a frame")
+    assert low0 < -0.05 and low > footlock.SWING_CLEARANCE - 1e-3
+    assert turn < turn0 + 1.0

@@ -14,6 +14,8 @@ MAX_GAP_FRAMES = 2
 MIN_CONTACT_FRAMES = 3
 SWING_CLEARANCE = 0.025    # m: a swinging foot's toes stay this far over the floor (see lock_feet)
 LIFT_PASSES = 3
+STEEP_DEG = (50.0, 80.0)   # a foot pointing this far down rises instead of pitching (lock_feet)
+RISE_EASE_FRAMES = 3       # a rise eased in and out over +-3 frames (it starts where the toes meet the floor)
 SOFT_REACH = 0.02          # the last 2 % of a leg's reach approached exponentially, never reached:
                            # at full stretch a pinned knee swung with every mm of its goal (87 % of
                            # the lock's knee spikes over 20 m/s^2 inside pins, waltz and rumba)
@@ -220,6 +222,19 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
             # a foot off the floor keeps its toes SWING_CLEARANCE up (eased to 0 around contacts):
             # measured, swing feet brushing the floor made most of the sliding (4-16x the real dances')
             lift_floor = floor + clearance * (1.0 - weight)
+            # a free foot under that floor, or one pointing down into it, rises whole with its leg,
+            # keeping its own turn: the deficit is continuous in time, while pitching a foot that
+            # points down flips its toes from one side to the other as they pass under the ankle
+            # (measured: 121 degrees in a frame, rumba); a pinned, flatter foot pitches (below)
+            low, tip = _toe_low(skel, pos, grot, toe)
+            share = 1.0 - weight * (1.0 - _steepness(pos[:, ankle], pos[:, toe], tip))
+            rise = _envelope(np.maximum(lift_floor - low, 0.0)) * share
+            up = rise > 1e-5
+            if np.any(up):
+                goal = pos[:, ankle].copy()
+                goal[:, 1] += rise
+                _reach(skel, rot, pos, grot, (hip, knee, ankle), goal, up,
+                       hinges[ci] if hinges is not None else None)
             for _ in range(LIFT_PASSES):    # lifting the lower of toe and tip can leave the other under
                 lifted = _lift_toes(skel, rot, pos, grot, ankle, toe, lift_floor)
                 if lifted is rot:
@@ -269,6 +284,34 @@ def _toe_low(skel, pos, grot, toe):
     return np.minimum(pos[:, toe, 1], tip[:, 1] if np.ndim(tip) else pos[:, toe, 1]), tip
 
 
+def _far(toe, tip):
+    """(T, 3) the lower of the toe joint and its tip (tip 0.0: the joint)."""
+    return np.where((tip[:, 1] < toe[:, 1])[:, None], tip, toe) if np.ndim(tip) else toe
+
+
+def _envelope(x, k=RISE_EASE_FRAMES):
+    """A smooth upper envelope of x (T,): its running max over +-k frames, averaged over +-k with
+    triangle weights (each average is over maxima that hold x there, so it never falls below x)."""
+    if k <= 0 or not np.any(x > 0):
+        return x
+    T = len(x)
+    pad = np.pad(x, k, mode="edge")
+    mx = np.max(np.stack([pad[i:i + T] for i in range(2 * k + 1)]), axis=0)
+    w = (k + 1.0 - np.abs(np.arange(-k, k + 1))) / (k + 1.0) ** 2
+    pad = np.pad(mx, k, mode="edge")
+    return np.sum(np.stack([pad[i:i + T] for i in range(2 * k + 1)]) * w[:, None], axis=0)
+
+
+def _steepness(ankle, toe, tip):
+    """(T,) 0 for a foot (ankle to the lower of toe and tip) pointing STEEP_DEG[0] or less below
+    the horizontal, 1 from STEEP_DEG[1] down, smoothstep between."""
+    v = _far(toe, tip) - ankle
+    down = -v[:, 1] / np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
+    lo, hi = np.sin(np.radians(STEEP_DEG))
+    x = np.clip((down - lo) / (hi - lo), 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
 def _lift_toes(skel, rot, pos, grot, ankle, toe, floor):
     """Pitch the foot up where its toe (joint or tip) would go below the floor (a height, or one per
     frame); pos/grot the world pose of rot."""
@@ -277,8 +320,7 @@ def _lift_toes(skel, rot, pos, grot, ankle, toe, floor):
     bad = low < floor - 1e-4
     if not np.any(bad):
         return rot
-    far = np.where((tip[:, 1] < pos[:, toe, 1])[:, None], tip, pos[:, toe]) if np.ndim(tip) else pos[:, toe]
-    v = far[bad] - pos[bad, ankle]
+    v = _far(pos[:, toe], tip)[bad] - pos[bad, ankle]
     L = np.linalg.norm(v, axis=-1)
     want_y = np.clip(floor[bad] - pos[bad, ankle, 1], -L, L)
     horiz = v * np.array([1.0, 0.0, 1.0])
