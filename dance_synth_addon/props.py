@@ -70,7 +70,7 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
                                              "control, looser and closer to the data)")
     seconds: FloatProperty(name="Length (s)", default=0.0, min=0.0, max=1800.0,
                            description="0: the song's length / the scene's frame range")
-    foot_lock: BoolProperty(name="Foot lock", default=True, description="Pin feet while in contact")
+    foot_lock: BoolProperty(name="Foot lock", default=True, description="Pin feet while in contact, as firmly as the weights say for the style (the bundled: waltz and rumba feet keep half their glide)")
     keep_on_stage: BoolProperty(name="Keep on Stage", default=True,
                                 description="Keep the dancer within the floor area its style's dances use; "
                                             "off: let it travel")

@@ -114,13 +114,15 @@ def test_weights_npy_header_claiming_more_than_its_bytes_is_refused(tmp_path):
     (lambda m: m["config"].update(channels=True), "channels must be"),
     (lambda m: m["config"].update(log_sigma_max=float("nan")), "log_sigma"),
     (lambda m: m.update(styles=["waltz"] * 100), "styles must be"),
-    (lambda m: m.update(sampling=[1, 2]), "stage_radius"),
+    (lambda m: m.update(sampling=[1, 2]), "sampling is not an object"),
     (lambda m: m.update(sampling={"stage_radius": {"polka": 1.2}}), "stage_radius"),
     (lambda m: m.update(sampling={"stage_radius": {"salsa": -1}}), "stage_radius"),
     (lambda m: m.update(sampling={"stage_radius": {"salsa": float("inf")}}), "stage_radius"),
     (lambda m: m.update(sampling={"jitter_share": {"salsa": 2.0}}), "jitter_share"),
     (lambda m: m.update(sampling={"jitter_share": {"salsa": float("nan")}}), "jitter_share"),
     (lambda m: m.update(sampling={"jitter_share": []}), "jitter_share"),
+    (lambda m: m.update(sampling={"pin_strength": {"salsa": 1.5}}), "pin_strength"),
+    (lambda m: m.update(sampling={"pin_strength": {"salsa": "firm"}}), "pin_strength"),
 ])
 def test_weights_meta_fields_are_range_checked(tmp_path, tiny_weights_path, edit, msg):
     with np.load(tiny_weights_path, allow_pickle=False) as z:

@@ -597,3 +597,23 @@ def test_foot_lock_turns_a_foot_pointing_through_the_floor_smoothly():
     print(f"lowest toe {100 * low0:.1f} -> {100 * low:.1f} cm, largest foot turn {turn0:.1f} -> {turn:.1f} deg a frame")
     assert low0 < -0.05 and low > footlock.SWING_CLEARANCE - 1e-3
     assert turn < turn0 + 1.0
+
+
+@pytest.mark.parametrize("pin", [1.0, 0.5, 0.0])
+def test_foot_lock_pin_strength_leaves_that_share_of_the_glide(pin):
+    """A contact foot the body drags 0.3 m: pin 1 holds its ball, pin 0.5 lets it glide half as far
+    as it would unlocked, pin 0 not at all less; the foot stays on the floor in every case."""
+    T = 60
+    skel, rot, root = standing(T)
+    root[:, 1] = skel.rest_hips_height() - 0.02      # knees a little bent: every pin reachable
+    root[:, 2] = np.linspace(0, 0.3, T)
+    contacts = np.zeros((T, 2))
+    contacts[5:55] = 1.0
+    i = skel.index["LeftToe"]
+    p0 = fk(skel, rot, root)[0][:, i]
+    p = fk(skel, footlock.lock_feet(skel, rot, root, contacts, pin=pin), root)[0][:, i]
+    glide0 = np.ptp(p0[10:50, 2])
+    glide = np.ptp(p[10:50, 2])
+    print(f"pin {pin}: ball glides {100 * glide:.1f} cm (unlocked {100 * glide0:.1f} cm)")
+    np.testing.assert_allclose(glide, (1.0 - pin) * glide0, atol=2e-3)
+    assert np.abs(p[10:50, 1] - p[10:50, 1].mean()).max() < 1e-3

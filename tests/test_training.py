@@ -409,14 +409,17 @@ def test_style_columns_only_trains_one_style_and_leaves_the_others_bit_exact(tmp
             assert torch.equal(v, before[k]), k
 
 
-def test_calibrate_writes_stage_radii_jitter_shares_and_steps_the_runtime_reads(tmp_path, data_dir):
+def test_calibrate_writes_stage_radii_jitter_shares_steps_and_pins_the_runtime_reads(tmp_path, data_dir):
     from conftest import tiny_weights
     from training import calibrate
     path = tiny_weights(str(tmp_path / "w.npz"))
     before = synth.Model(path).seeds.copy()
-    radii, shares = calibrate.main([path, "--data-dir", data_dir, "--seed-candidates", "10", "--screen-seconds", "4"])
+    radii, shares = calibrate.main([path, "--data-dir", data_dir, "--seed-candidates", "10", "--screen-seconds", "4",
+                                    "--pin-seconds", "6"])
     assert set(radii) == set(shares) == {"waltz", "salsa"}       # the styles with training dances here
     model = synth.Model(path)
+    assert set(model.pin_strength) == {"waltz", "salsa"} and set(model.pin_strength.values()) <= set(calibrate.PIN_GRID)
+    assert synth.generate("waltz", 5.0, seed=1, model=model)[0].info["pin_strength"] == model.pin_strength["waltz"]
     assert model.stage_radius == radii and all(0.1 <= r <= 100 for r in radii.values())
     assert model.jitter_share == shares and all(0.0 <= v <= 1.0 for v in shares.values())
     assert set(model.step_interval) == {"waltz", "salsa"} and all(0.3 < v < 2.0 for v in model.step_interval.values())
@@ -424,6 +427,14 @@ def test_calibrate_writes_stage_radii_jitter_shares_and_steps_the_runtime_reads(
     assert np.isfinite(m.root_pos).all() and "jitter_sigma" in m.info
     # seed clips re-chosen from the training windows: 8 per style, real frames of the data
     assert model.seeds.shape == (16,) + before.shape[1:] and not np.array_equal(model.seeds[:len(before)], before)
+
+
+def test_pin_strength_is_the_nearest_that_slides_no_more_than_real_and_clearly_helps():
+    from training import calibrate
+    assert calibrate.choose_pin({0.5: (16.4, 0.4), 0.7: (16.9, 0.3), 1.0: (19.9, 0.2)}) == 0.5
+    assert calibrate.choose_pin({0.5: (10.0, 1.2), 0.7: (16.9, 0.9), 1.0: (19.9, 0.6)}) == 0.7   # 0.5 slides too much
+    assert calibrate.choose_pin({0.5: (18.0, 0.4), 1.0: (19.0, 0.2)}) == 1.0                      # 5 % nearer: not enough
+    assert calibrate.choose_pin({0.5: (1.0, 2.0), 1.0: (19.0, 1.5)}) == 1.0                       # nothing slides as little
 
 
 def test_seed_screen_judges_fresh_takes_from_the_clip_and_restores_the_model(tmp_path):

@@ -7,10 +7,16 @@ and the seed clips takes start from (tensors seeds, seed_styles): of SEED_CANDID
 the style's training dances, the SEEDS_PER_STYLE this weights file's model continues most smoothly
 (the largest seam, evaluate.seam_ratio, over SCREEN_TAKES random and SCREEN_TAKES melody-driven
 fresh SCREEN_S takes from each: the clip and the warm-up after it are not shown, so this judges
-how the shown take starts), as that depends on the clip and the model together. Validation dances are not read: they stay the unit of the benchmarks.
+how the shown take starts), as that depends on the clip and the model together; then
+sampling.pin_strength (core/footlock.py), how much of a contact foot's own glide the foot lock
+takes out: of PIN_GRID, the one whose takes (PIN_SEEDS, random and driven by training dances'
+melody lines) are nearest the style's training dances in FID_k, among those that leave the feet
+sliding no more than the training dances' feet do, if it is at least 10 % nearer than the full pin. Validation dances are not read: they stay the
+unit of the benchmarks, and the pin seeds are not the benchmarks' seeds.
 
     python training/calibrate.py [WEIGHTS] [--data-dir DIR] [--dry-run] [--seed-candidates 32]
-                                 [--screen-seconds 30]      # about 22 minutes on the bundled weights
+                                 [--screen-seconds 30]      # about 27 minutes on the bundled weights
+    python training/calibrate.py [WEIGHTS] --pin-only       # the pin strengths alone, 5 minutes
 """
 import argparse
 import os
@@ -20,7 +26,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from dance_synth_addon.core import beatsync, dejitter, features, model as model_mod, skeleton, stage, synth, weights as wmod  # noqa: E402
+from dance_synth_addon.core import beatsync, dejitter, features, footlock, model as model_mod, skeleton, stage, synth, weights as wmod  # noqa: E402
 from training import data as data_mod, evaluate  # noqa: E402
 
 STAGE_PERCENTILE = 90
@@ -28,6 +34,10 @@ SEEDS_PER_STYLE = 8
 SEED_CANDIDATES = 32
 SCREEN_TAKES = 3
 SCREEN_S = 30.0              # as long as the benchmark's takes: the seam's unit is the take's own p99
+PIN_GRID = (0.5, 0.7, 0.85, 1.0)
+PIN_SEEDS = tuple(range(100, 108))   # the benchmarks take seeds 0-7
+PIN_S = 30.0
+PIN_GAIN = 0.9               # a weaker pin is kept only if its FID_k is at most 0.9 of the full pin's
 
 
 def seed_clips(seqs, styles, frames, rng, model=None, candidates=SEED_CANDIDATES, screen_s=SCREEN_S):
@@ -111,6 +121,54 @@ def step_intervals(skel, seqs, styles, fps):
     return out
 
 
+def choose_pin(scores):
+    """{strength: (FID_k, skating over the real dances')} -> the strength: the lowest FID_k of those
+    whose feet slide no more than the real dances' (the full pin, the largest, if none), kept only if
+    it is within PIN_GAIN of the full pin's FID_k: a gliding foot only where it clearly helps
+    (salsa's training takes were 3 % nearer at 0.5, its validation dances 14 % further at 0.7)."""
+    full = max(scores)
+    ok = [a for a in scores if scores[a][1] <= 1.0] or [full]
+    best = min(ok, key=lambda a: scores[a][0])
+    return float(best if scores[best][0] <= PIN_GAIN * scores[full][0] else full)
+
+
+def pin_strengths(model, seqs, styles, grid=PIN_GRID, seeds=PIN_SEEDS, seconds=PIN_S, log=print):
+    """{style: strength} of grid (see the module's docstring), and {style: {strength: (median FID_k,
+    foot skating over the training dances')}}. Each take is sampled once with the lock off and
+    locked at every strength (the lock is the last step of a take)."""
+    out, scores = {}, {}
+    fps, skel = model.fps, model.skel
+    T = int(round(seconds * fps))
+    for style in styles:
+        train = [d for d in seqs if d["style"] == style and not d["valid"] and not d["mirrored"]]
+        if not train or model.seed_clips(style) is None:
+            continue
+        real = [evaluate.decode_fk(skel, d["features"]) for d in train]
+        ref = np.array([k for p, _ in real for k in evaluate.kinetic_windows(p, fps)])
+        real_skate = float(np.mean([evaluate.skating(skel, p, g, fps) for p, g in real]))
+        if len(ref) < 2 or real_skate <= 0:
+            continue
+        takes = []
+        for seed in seeds:
+            line = np.asarray(train[seed % len(train)]["melody"], np.float64)[:T]
+            line = np.concatenate([line, np.full(T - len(line), line[-1])]) if len(line) < T else line
+            for melody in (None, line):
+                takes.append(synth.generate(style, seconds, seed=seed, model=model, melody=melody, foot_lock=False)[0])
+        scores[style] = {}
+        for a in grid:
+            fid, skate = [], []
+            for m in takes:
+                pos, grot = skeleton.fk(skel, footlock.lock_feet(skel, m.local_rot, m.root_pos, m.contacts, pin=a),
+                                        m.root_pos)
+                fid.append(evaluate.frechet(np.array(evaluate.kinetic_windows(pos[m.lead_in:], fps)), ref))
+                skate.append(evaluate.skating(skel, pos, grot, fps))
+            scores[style][a] = (float(np.median(fid)), float(np.mean(skate)) / real_skate)
+        out[style] = choose_pin(scores[style])
+        log(f"  {style}: pin {out[style]:g}; " + ", ".join(f"{a:g}: FID_k {f:.2f}, skating {k:.2f}x"
+                                                          for a, (f, k) in scores[style].items()))
+    return out, scores
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("weights", nargs="?", default=wmod.DEFAULT_PATH)
@@ -118,9 +176,17 @@ def main(argv=None):
     ap.add_argument("--dry-run", action="store_true", help="print what it finds, do not rewrite the file")
     ap.add_argument("--seed-candidates", type=int, default=SEED_CANDIDATES)
     ap.add_argument("--screen-seconds", type=float, default=SCREEN_S)
+    ap.add_argument("--pin-only", action="store_true", help="calibrate the pin strengths alone, keeping the rest")
+    ap.add_argument("--pin-seconds", type=float, default=PIN_S)
     a = ap.parse_args(argv)
     tensors, meta = wmod.load(a.weights)
     skel, seqs, _ = data_mod.load_dataset(meta["fps"], a.data_dir, log=lambda *_: None)
+    if a.pin_only:
+        pins = _pins(tensors, meta, seqs, a.pin_seconds)
+        if not a.dry_run:
+            wmod.save(a.weights, tensors, meta)
+            print(f"wrote sampling.pin_strength into {a.weights}")
+        return pins
     radii = stage_radii(skel, seqs, meta["styles"], meta["fps"])
     print("stage radius (m): " + ", ".join(f"{k} {v:.2f}" for k, v in radii.items()))
     shares = jitter_shares(skel, seqs, meta["styles"], meta["fps"])
@@ -132,10 +198,21 @@ def main(argv=None):
     seeds, ids = seed_clips(seqs, meta["styles"], model.seed_frames, np.random.default_rng(0), model,
                             a.seed_candidates, a.screen_seconds)
     print(f"seed clips: {len(seeds)}, per style the smoothest hand-offs of {a.seed_candidates}")
+    tensors = dict(tensors, seeds=seeds, seed_styles=ids)
+    _pins(tensors, meta, seqs, a.pin_seconds)
     if not a.dry_run:
-        wmod.save(a.weights, dict(tensors, seeds=seeds, seed_styles=ids), meta)
-        print(f"wrote sampling.stage_radius, jitter_share, step_interval and the seed clips into {a.weights}")
+        wmod.save(a.weights, tensors, meta)
+        print(f"wrote sampling.stage_radius, jitter_share, step_interval, pin_strength and the seed clips into {a.weights}")
     return radii, shares
+
+
+def _pins(tensors, meta, seqs, seconds=PIN_S):
+    """Pin strengths of the model (tensors, meta), put into meta's sampling."""
+    model = model_mod.Model(loaded=(tensors, meta))
+    print("pin strength (of " + ", ".join(f"{g:g}" for g in PIN_GRID) + "):")
+    pins, _ = pin_strengths(model, seqs, meta["styles"], seconds=seconds)
+    meta["sampling"] = dict(meta.get("sampling", {}), pin_strength=pins)
+    return pins
 
 
 if __name__ == "__main__":

@@ -157,7 +157,7 @@ def _ramps(T, segments):
     return out
 
 
-def _pinned_goal(ankle, segments, plant=None):
+def _pinned_goal(ankle, segments, plant=None, pin=1.0):
     """Path (T, 3) of the pinned point (ball of the foot, or ankle) -> (goal (T, 3), weight (T,)):
     where it should be, and how pinned it is (the largest of the segments' ramps). On its pin (its
     mean position over the contact) during a contact,
@@ -165,7 +165,8 @@ def _pinned_goal(ankle, segments, plant=None):
     the ease-in of the next, both pull by their weights (normalised when they sum over 1), so the
     goal never jumps from one pin to the other in a frame. plant (T,): the point's height with the
     foot's lowest point on the floor (in its pose of that frame); a pin over the highest of those in
-    its contact comes down to it, so a planted foot touches the floor instead of hovering."""
+    its contact comes down to it, so a planted foot touches the floor instead of hovering.
+    pin < 1: the goal keeps 1 - pin of the point's own horizontal path about its pin (a glide)."""
     T = len(ankle)
     pull = np.zeros_like(ankle)
     wsum = np.zeros(T)
@@ -182,17 +183,23 @@ def _pinned_goal(ankle, segments, plant=None):
         goal[s:e] = p
         inside[s:e] = True
     eased = ankle + pull / np.maximum(wsum, 1.0)[:, None]
-    return np.where(inside[:, None], goal, eased), weight
+    goal = np.where(inside[:, None], goal, eased)
+    if pin < 1.0:
+        goal[:, [0, 2]] = ankle[:, [0, 2]] + pin * (goal[:, [0, 2]] - ankle[:, [0, 2]])
+    return goal, weight
 
 
-def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=None, clearance=SWING_CLEARANCE):
+def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=None, clearance=SWING_CLEARANCE,
+              pin=1.0):
     """Pin feet during contacts; returns a new local_rot (root path unchanged).
 
     legs: [(hip, knee, ankle, toe or None)] per contact column (default: the dance skeleton's);
     hinges: per leg (T, 3) world knee bend axes for straight legs (default: the dance skeleton's
     knee axis, -X of the knee frame); clearance: toe height kept over the floor while a foot is not
-    in contact (0: toes only kept above the floor). Works on any Skeleton (a retarget target in
-    rest-relative form too).
+    in contact (0: toes only kept above the floor); pin: how much of the model's own horizontal
+    glide of a foot in contact the pin takes out (1: none left; the weights' sampling.pin_strength
+    per style, training/calibrate.py), the foot planted on the floor either way. Works on any
+    Skeleton (a retarget target in rest-relative form too).
     """
     rot = np.array(local_rot, copy=True)
     T = rot.shape[0]
@@ -208,10 +215,10 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
         # floor comes down onto it (plant)
         segs = contact_segments(contacts[:, ci])
         if toe is None:
-            goal, weight = _pinned_goal(pos[:, ankle], segs, np.full(T, ankle_min))
+            goal, weight = _pinned_goal(pos[:, ankle], segs, np.full(T, ankle_min), pin)
         else:
             lowest = np.minimum(_toe_low(skel, pos, grot, toe)[0], pos[:, ankle, 1])
-            ball, weight = _pinned_goal(pos[:, toe], segs, floor + pos[:, toe, 1] - lowest)
+            ball, weight = _pinned_goal(pos[:, toe], segs, floor + pos[:, toe, 1] - lowest, pin)
             goal = ball + (pos[:, ankle] - pos[:, toe])
         goal[:, 1] = np.maximum(goal[:, 1], ankle_min)
         need = np.linalg.norm(goal - pos[:, ankle], axis=-1) > 1e-5

@@ -20,7 +20,8 @@ PROGRESS_EVERY = 64            # frames between the loop's yields (progress, can
 class Settings:
     """How a take is sampled; a take is a function of (weights, style, input, Settings, seed, take).
 
-    temperature: scale on the predicted sigma. foot_lock: pin feet in contact (footlock).
+    temperature: scale on the predicted sigma. foot_lock: pin feet in contact (footlock; as firmly
+    as the weights' pin_strength for the style).
     noise_correlation / noise_order: SmoothNoise's pole and order. control_gain: feedback of the
     melody control (ControlLoop; 0 = the paper's open-loop trend); control_integral: the weight
     of its leaky integral. noise_follow: how much the melody error widens or narrows the sampling

@@ -222,7 +222,8 @@ def _motion(model, style, seed, k, X, target, st, beats=None, steps=None, lead=0
     if st.keep_on_stage:
         root = stage.keep_on_stage(root, model.fps, model.stage_radius.get(style))
     if st.foot_lock:        # after the re-timing and the stage: the feet are pinned where they end up
-        rot = footlock.lock_feet(model.skel, rot, root, contacts)
+        info["pin_strength"] = model.pin_strength.get(style, 1.0)
+        rot = footlock.lock_feet(model.skel, rot, root, contacts, pin=info["pin_strength"])
     line = melody_mod.motion_melody_line(model.skel, rot, root, model.fps)
     S = 0 if lead else model.seed_frames
     if target is not None and np.std(target[S:]) > 1e-9 and np.std(line[S:]) > 1e-9:

@@ -71,10 +71,15 @@ def expected_shapes(cfg, D, n_styles):
 # (core/stage.py), and {"jitter_share": {style: share}}, the share of joint-velocity power at
 # 7-15 Hz a take is smoothed down to (core/dejitter.py); both from the style's training dances
 # (training/calibrate.py); absent = no bound, no filter. {"step_interval": {style: s}}, the style's
-# median motion-beat interval, which picks the music's count for the beat-phase input
+# median motion-beat interval, which picks the music's count for the beat-phase input;
+# {"pin_strength": {style: 0..1}}, how much of a contact foot's own glide the foot lock takes out
+# (core/footlock.py; absent = 1, fully pinned)
 STAGE_RADIUS_RANGE = (0.1, 100.0)
 JITTER_SHARE_RANGE = (0.0, 1.0)         # a share of the power
 STEP_INTERVAL_RANGE = (0.1, 5.0)        # s between a style's motion beats (the beat-phase input's count)
+PIN_STRENGTH_RANGE = (0.0, 1.0)
+SAMPLING_MAPS = (("stage_radius", STAGE_RADIUS_RANGE, "metres"), ("jitter_share", JITTER_SHARE_RANGE, "shares"),
+                 ("step_interval", STEP_INTERVAL_RANGE, "seconds"), ("pin_strength", PIN_STRENGTH_RANGE, "strengths"))
 
 
 def _int_in(v, lo, hi):
@@ -124,21 +129,12 @@ def check_limits(meta, name="weights"):
         if not isinstance(v, dict) or not _number_in(v.get("mean"), -1e6, 1e6) or not _number_in(v.get("std"), 0, 1e6):
             raise WeightsError(f"{name}: melody statistics of {st!r} need a finite mean and std")
     sampling = meta.get("sampling", {})
-    radii = sampling.get("stage_radius", {}) if isinstance(sampling, dict) else None
-    if not isinstance(radii, dict) or not set(radii) <= set(styles) \
-            or not all(_number_in(v, *STAGE_RADIUS_RANGE) for v in radii.values()):
-        raise WeightsError(f"{name}: sampling stage_radius must map styles to metres from "
-                           f"{STAGE_RADIUS_RANGE[0]:g} to {STAGE_RADIUS_RANGE[1]:g}")
-    shares = sampling.get("jitter_share", {})
-    if not isinstance(shares, dict) or not set(shares) <= set(styles) \
-            or not all(_number_in(v, *JITTER_SHARE_RANGE) for v in shares.values()):
-        raise WeightsError(f"{name}: sampling jitter_share must map styles to shares from "
-                           f"{JITTER_SHARE_RANGE[0]:g} to {JITTER_SHARE_RANGE[1]:g}")
-    steps = sampling.get("step_interval", {})
-    if not isinstance(steps, dict) or not set(steps) <= set(styles) \
-            or not all(_number_in(v, *STEP_INTERVAL_RANGE) for v in steps.values()):
-        raise WeightsError(f"{name}: sampling step_interval must map styles to seconds from "
-                           f"{STEP_INTERVAL_RANGE[0]:g} to {STEP_INTERVAL_RANGE[1]:g}")
+    if not isinstance(sampling, dict):
+        raise WeightsError(f"{name}: sampling is not an object")
+    for key, (lo, hi), what in SAMPLING_MAPS:
+        v = sampling.get(key, {})
+        if not isinstance(v, dict) or not set(v) <= set(styles) or not all(_number_in(x, lo, hi) for x in v.values()):
+            raise WeightsError(f"{name}: sampling {key} must map styles to {what} from {lo:g} to {hi:g}")
 
 
 def validate(tensors, meta, name="weights"):
