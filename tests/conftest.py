@@ -7,6 +7,13 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+BENCHMARKS = os.path.join(ROOT, "benchmarks")
+
+
+def benchmarks_on_path():
+    """benchmarks/ on sys.path (once), for tests of a benchmark's own functions."""
+    if BENCHMARKS not in sys.path:
+        sys.path.insert(0, BENCHMARKS)
 
 
 def tiny_weights(path, seed=0):

@@ -5,16 +5,14 @@ import ast
 import glob
 import importlib
 import os
-import sys
 
 import pytest
+from conftest import benchmarks_on_path
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 pytest.importorskip("torch", reason="the benchmarks import the training side")
 pytest.importorskip("scipy", reason="the benchmarks import training.evaluate")
-for d in ("benchmarks", "tests"):
-    if os.path.join(ROOT, d) not in sys.path:
-        sys.path.insert(0, os.path.join(ROOT, d))
+benchmarks_on_path()
 PROJECT = ("dance_synth_addon", "training", "benchmarks", "tests")
 LOCAL = {os.path.splitext(os.path.basename(p))[0] for d in ("benchmarks", "tests")
          for p in glob.glob(os.path.join(ROOT, d, "*.py"))}

@@ -1,7 +1,6 @@
 """training/evaluate.py: each metric on inputs with a known answer, and the small evaluation mode
 end to end (the CI mode of benchmarks/quality.py): metrics finite, real beats noise."""
 import os
-import sys
 
 import numpy as np
 import pytest
@@ -113,7 +112,8 @@ def test_small_evaluation_real_beats_noise():
 
 
 def _quality_styles():
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
+    from conftest import benchmarks_on_path
+    benchmarks_on_path()
     import quality_styles
     return quality_styles
 
