@@ -246,10 +246,10 @@ def main(argv=None):
         per_style = quality_styles.section(quality_styles.measure(m), quality_styles.SEEDS, quality_styles.SECONDS)
     wall = time.time() - t0
     text = report(res, paths, wall)
+    if per_style is not None:     # the per-style section last, where quality_styles.py alone rewrites it
+        text = text.rstrip("\n") + "\n\n" + per_style + "\n"
     with open(os.path.join(out_dir, "RESULTS.md"), "w") as fh:
         fh.write(text)
-    if per_style is not None:
-        quality_styles.write_section(os.path.join(out_dir, "RESULTS.md"), per_style)
     print(text)
     print(f"wrote {os.path.join(out_dir, 'RESULTS.md')}; wall time {wall:.0f} s")
     return res
