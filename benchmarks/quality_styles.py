@@ -179,13 +179,16 @@ def ms(vals, fmt="{:.2f}"):
 
 
 def table(rows):
-    out = ["| style | mode | FID_k (x real) per seed | held-out real dances' FID_k (x real; median, p10-p90) | foot skating (x real) | support foot slide (x real) | "
-           "seam (x p99; median / max) | foot > 1 cm below floor | travel in 30 s, m (validation; all real) | 7-15 Hz jitter (x real) "
-           f"| frames with a bone turning > {SNAP_DEG:g} deg, per 1,000 (largest turn; real) |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    """Two tables: how real the takes are, and their defects."""
+    real = ["| style | mode | FID_k (x real) per seed | held-out real dances' FID_k (x real; median, p10-p90) "
+            "| foot skating (x real) | support foot slide (x real) | 7-15 Hz jitter (x real) "
+            "| travel in 30 s, m (validation; all real) |", "|---|---|---|---|---|---|---|---|"]
+    defects = ["| style | mode | seam (x p99; median / max) | foot > 1 cm below floor "
+               f"| frames with a bone turning > {SNAP_DEG:g} deg, per 1,000 (largest turn; real) |", "|---|---|---|---|---|"]
     for style, res in rows:
         if res is None:
-            out.append(f"| {style} | - | no validation dances | | | | | | | | |")
+            real.append(f"| {style} | - | no validation dances | | | | | |")
+            defects.append(f"| {style} | - | no validation dances | | |")
             continue
         for mode in ("random", "music"):
             r = res[mode]
@@ -193,15 +196,15 @@ def table(rows):
             fids = ", ".join(f"{x['fid_k']:.1f}" for x in r)
             h = res["held_out"]
             held = "-" if h is None else f"{h[0]:.1f} ({h[1]:.1f}-{h[2]:.1f})"
-            out.append(f"| {style} | {mode} | {fids} | {held} | {ms([x['skate'] for x in r])} | {ms([x['slide'] for x in r])} | "
-                       f"{np.median(seams):.2f} / {np.max(seams):.2f} | {ms([100 * x['below'] for x in r], '{:.1f}')} % "
-                       f"(real {100 * res['real_below']:.1f} %) | {ms([x['travel'] for x in r], '{:.1f}')} "
-                       f"({', '.join(f'{t:.1f}' for t in res['real_travel'])}; "
-                       f"{res['all_travel'][0]:.1f}-{res['all_travel'][1]:.1f}) | {ms([x['jitter'] for x in r])} | "
-                       f"{np.mean([x['snaps'][0] for x in r]):.1f} ({max(x['snaps'][1] for x in r):.0f} deg; real "
-                       f"{res['real_snaps'][0]:.1f}, {res['real_snaps'][1]:.0f} deg) |")
-    return out
-
+            real.append(f"| {style} | {mode} | {fids} | {held} | {ms([x['skate'] for x in r])} | {ms([x['slide'] for x in r])} | "
+                        f"{ms([x['jitter'] for x in r])} | {ms([x['travel'] for x in r], '{:.1f}')} "
+                        f"({', '.join(f'{t:.1f}' for t in res['real_travel'])}; "
+                        f"{res['all_travel'][0]:.1f}-{res['all_travel'][1]:.1f}) |")
+            defects.append(f"| {style} | {mode} | {np.median(seams):.2f} / {np.max(seams):.2f} | "
+                           f"{ms([100 * x['below'] for x in r], '{:.1f}')} % (real {100 * res['real_below']:.1f} %) | "
+                           f"{np.mean([x['snaps'][0] for x in r]):.1f} ({max(x['snaps'][1] for x in r):.0f} deg; real "
+                           f"{res['real_snaps'][0]:.1f}, {res['real_snaps'][1]:.0f} deg) |")
+    return real + ["", "Defects:", ""] + defects
 
 if __name__ == "__main__":
     main()

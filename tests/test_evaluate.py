@@ -153,3 +153,23 @@ def test_snaps_count_bones_that_jump_not_twists_about_them():
     rot[10:, skel.index["LeftForeArm"]] = quat.from_axis_angle(twist, np.radians(170.0))  # about the forearm's own bone: no move
     rate, worst = qs.snaps(skel, fk(skel, rot, np.zeros((T, 3)))[0])
     assert np.isclose(rate, 1000.0 / (T - 1)) and 99.0 < worst < 101.0
+
+
+def test_per_style_tables_have_as_many_cells_as_headers():
+    qs = _quality_styles()
+    take = {"fid_k": 2.0, "skate": 0.5, "slide": 1.0, "seam": 0.9, "below": 0.0, "travel": 3.0, "jitter": 1.0,
+            "snaps": (0.5, 50.0)}
+    res = {"unit": 1.0, "real_travel": [3.0], "held_out": (1.5, 1.0, 3.0), "all_travel": (2.0, 6.0),
+           "real_below": 0.01, "n_val": 1, "real_snaps": (1.0, 60.0), "random": [take] * 2, "music": [take] * 2}
+    lines = qs.table([("waltz", res), ("tango", None)])
+    tables, cur = [], []
+    for ln in lines + [""]:
+        if ln.startswith("|"):
+            cur.append(ln)
+        elif cur:
+            tables.append(cur)
+            cur = []
+    assert len(tables) == 2
+    for t in tables:
+        cells = [ln.count("|") for ln in t]
+        assert len(t) == 2 + 3 and len(set(cells)) == 1, t      # header, rule, 2 modes + tango
