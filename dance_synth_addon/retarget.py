@@ -152,12 +152,13 @@ def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clea
     # the body's up and facing snap to the world's axes or the armature's own (a rig under a turned
     # empty, or lying as an importer left it)
     axes = np.concatenate([np.eye(3), bake.to_core(R.T)])
-    res = rt.retarget(skel, rot, root, rig, mapping, contacts=contacts, clean_feet=clean_feet, axes=axes)
+    info = json.loads(action[bake.ACTION_KEY])
+    res = rt.retarget(skel, rot, root, rig, mapping, contacts=contacts, clean_feet=clean_feet, axes=axes,
+                      pin=float(info.get("pin_strength", 1.0)))
     if res.tilt > TILT_WARN_DEG:
         report.append(("WARNING", f"{rig_obj.name}'s rest pose leans {res.tilt:.0f} degrees from world up; "
                                   "the dance follows the rig's own up"))
     frames = (start + np.arange(rot.shape[0])).astype(np.float32)
-    info = json.loads(action[bake.ACTION_KEY])
     new, slot, cbag = bake.new_action(rig_obj, f"{action.name}_{rig_obj.name}")
     # every bone the transfer placed: the mapped ones and those between them (at rest relative to
     # their parent), so a pose left in the file (an importer's T-pose) does not remain on them

@@ -75,3 +75,26 @@ def test_a_rig_under_a_turned_parent_snaps_to_the_armature_axes():
 def test_a_body_leaning_past_the_snap_keeps_its_own_up():
     _, tilt, _ = rig_frame(leaning_rig(lean_m=0.6), MAPPING)
     assert tilt > 15.0
+
+
+@pytest.mark.parametrize("pin", [1.0, 0.5])
+def test_clean_feet_pins_the_target_as_firmly_as_the_take(pin):
+    """A body dragged 0.3 m over a foot in contact: Clean Feet at the take's pin strength holds the
+    target's ball (pin 1) or leaves it gliding (1 - pin) of the way (the take's own lock already
+    took out pin of it, so a target glides (1 - pin)^2 of the unlocked drift)."""
+    skel = Skeleton.default()
+    rig = leaning_rig(lean_m=0.0)
+    T = 60
+    rot, root = walk(skel, T, metres=0.3)
+    root[:, 0] = 0.0
+    root[:, 1] -= 0.02                                  # knees a little bent: every pin reachable
+    contacts = np.zeros((T, 2))
+    contacts[5:55] = 1.0
+    toe = rig.index("LeftToe")
+    glide = {}
+    for p, clean in ((None, False), (pin, True)):
+        res = retarget(skel, rot, root, rig, MAPPING, contacts=contacts, clean_feet=clean, pin=p or 1.0)
+        glide[p] = np.ptp(world_positions(rig, res)[10:50, toe, 2])
+    print(f"target ball glides {100 * glide[pin]:.1f} cm at pin {pin} (unlocked {100 * glide[None]:.1f} cm)")
+    assert glide[None] > 0.15
+    np.testing.assert_allclose(glide[pin], (1.0 - pin) * glide[None], atol=3e-3)

@@ -224,20 +224,20 @@ class RetargetResult:
     facing: float = 0.0      # the rig's rest facing, degrees about up (0 = core +Z)
 
 
-def retarget(skel, local_rot, root_pos, rig, mapping, contacts=None, clean_feet=False, axes=None):
+def retarget(skel, local_rot, root_pos, rig, mapping, contacts=None, clean_feet=False, axes=None, pin=1.0):
     """Dance motion -> RetargetResult for `rig` (world space, core axes). mapping: dance joint ->
-    target bone name; axes: as rig_frame's. The dance starts where the rig stands and faces where it
-    faces."""
+    target bone name; axes: as rig_frame's; pin: clean_feet's pin strength (footlock.lock_feet), the
+    take's own (its style's). The dance starts where the rig stands and faces where it faces."""
     A, tilt, facing = rig_frame(rig, mapping, axes)
     origin = rig.heads[rig.index(mapping["Hips"])].copy()
     own = TargetRig(rig.names, rig.parents, rig.heads - origin, rig.tails - origin, rig.rest).rotated(quat.inv(A))
-    res = _retarget_upright(skel, local_rot, root_pos, own, mapping, contacts, clean_feet)
+    res = _retarget_upright(skel, local_rot, root_pos, own, mapping, contacts, clean_feet, pin)
     res.hips_pos = quat.rotate(A[None], res.hips_pos) + origin
     res.frame, res.tilt, res.facing = A, tilt, facing
     return res
 
 
-def _retarget_upright(skel, local_rot, root_pos, rig, mapping, contacts, clean_feet):
+def _retarget_upright(skel, local_rot, root_pos, rig, mapping, contacts, clean_feet, pin=1.0):
     """retarget() for a rig standing Y up and facing +Z (its own frame)."""
     T = local_rot.shape[0]
     N = len(rig.names)
@@ -265,7 +265,7 @@ def _retarget_upright(skel, local_rot, root_pos, rig, mapping, contacts, clean_f
     hips_pos[:, [0, 2]] = rig.heads[hips][[0, 2]] + scale * root_pos[:, [0, 2]]
     hips_pos[:, 1] = floor + v_scale * root_pos[:, 1]
     if clean_feet and contacts is not None:
-        W = _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor)
+        W = _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor, pin)
     qB = quat.from_matrix(rig.rest)
     basis = np.zeros((T, N, 4))
     for i in range(N):
@@ -275,8 +275,11 @@ def _retarget_upright(skel, local_rot, root_pos, rig, mapping, contacts, clean_f
     return RetargetResult(quat.continuity(basis, axis=0), W, hips_pos, hips, scale, floor)
 
 
-def _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor):
-    """Foot lock on the target: IK on its legs in rest-relative form, pinned where contacts say."""
+def _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor, pin=1.0):
+    """Foot lock on the target: IK on its legs in rest-relative form, pinned where contacts say, as
+    firmly as the take was (a take that kept part of its feet's glide keeps part of the target's;
+    what the dance's lock left of it is pinned again, so the target glides (1 - pin)^2 of the model's
+    own drift where the dance glides 1 - pin)."""
     rs = rig.rest_relative_skeleton()
     T = W.shape[0]
     local = np.zeros_like(W)
@@ -291,7 +294,7 @@ def _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor):
         legs.append(tuple(idx) + (toe,))
         knee_src = G[:, skel.index[side + "Leg"]]
         hinges.append(quat.rotate(knee_src, np.broadcast_to([-1.0, 0.0, 0.0], (T, 3))))
-    local = footlock.lock_feet(rs, local, root, contacts, floor=floor, legs=legs, hinges=hinges)
+    local = footlock.lock_feet(rs, local, root, contacts, floor=floor, legs=legs, hinges=hinges, pin=pin)
     _, Wn = fk(rs, local, root)
     return Wn
 
