@@ -221,3 +221,27 @@ def test_bone_map_ui_detect_save_load(dance, tmp_path):
     assert bpy.ops.dance_synth.bone_map_load(filepath=p) == {"FINISHED"}
     assert {it.source: it.target for it in s.bone_map if it.target} == {k: v for k, v in got.items() if v}
     assert bpy.ops.dance_synth.retarget() == {"FINISHED"}
+
+
+def test_clean_feet_reads_the_take_pin_strength(dance):
+    """Clean Feet pins the target as firmly as the take's pin_strength says (a waltz or rumba take
+    keeps part of its feet's glide): a take marked 0.5 leaves the target's balls sliding more in
+    contact than one marked 1, less than without Clean Feet."""
+    from dance_synth_addon import bake, retarget
+    from dance_synth_addon.core import bonemap
+    arm, take = dance
+    rig = build(RIGS[0])
+    _, mapping = bonemap.detect([b.name for b in rig.data.bones])
+    info = json.loads(take[bake.ACTION_KEY])
+    speed = {}
+    try:
+        for pin in (1.0, 0.5):
+            take[bake.ACTION_KEY] = json.dumps(dict(info, pin_strength=pin))
+            speed[pin] = measure(arm, rig, retarget.retarget(bpy.context, arm, rig, mapping, clean_feet=True,
+                                                             action=take))["contact_speed"]
+        raw = measure(arm, rig, retarget.retarget(bpy.context, arm, rig, mapping, clean_feet=False,
+                                                  action=take))["contact_speed"]
+    finally:
+        take[bake.ACTION_KEY] = json.dumps(info)
+    print(f"\nball speed in contact: pin 1 {speed[1.0]:.3f}, pin 0.5 {speed[0.5]:.3f}, no Clean Feet {raw:.3f} m/s")
+    assert speed[1.0] < speed[0.5] < raw
