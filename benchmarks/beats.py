@@ -99,8 +99,8 @@ def main():
            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     plot_case = None
     for style in model.styles:
-        val = [d for d in seqs if d["style"] == style and d["valid"] and not d["mirrored"]]
-        train = [d for d in seqs if d["style"] == style and not d["valid"] and not d["mirrored"]]
+        val = data_mod.dances(seqs, style, valid=True)
+        train = data_mod.dances(seqs, style, valid=False)
         cases = [("example", ex_y, ex_sr)] + [(d["song"], val_songs[d["song"]], 22050) for d in val
                                               if d.get("song") in val_songs][:1]
         ref = unit = real_skate = None

@@ -104,8 +104,8 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
     take_windows = int((seconds - E.KINETIC_WINDOW_S) / E.KINETIC_HOP_S + 1e-6) + 1   # a fresh take's
     rows = []
     for style in model.styles:
-        val = [d for d in seqs if d["style"] == style and d["valid"] and not d["mirrored"]]
-        train = [d for d in seqs if d["style"] == style and not d["valid"] and not d["mirrored"]]
+        val = data_mod.dances(seqs, style, valid=True)
+        train = data_mod.dances(seqs, style, valid=False)
         if not val or not train:
             rows.append((style, None))
             continue
@@ -135,7 +135,7 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
                         line, src = songs[d["song"]], "music"
                     else:
                         line, src = np.asarray(d["melody"], np.float64), "curve"
-                    line = line[:T] if len(line) >= T else np.concatenate([line, np.full(T - len(line), line[-1])])
+                    line = melody.hold_to(line, T)
                 m = synth.generate(style, seconds, seed=seed, model=model, melody=line,
                                    melody_source=src or "curve")[0]
                 pos, grot = skeleton.fk(skel, m.local_rot, m.root_pos)

@@ -140,3 +140,9 @@ def test_presets_and_csv(tmp_path):
     p.write_text("time_seconds,value\n0,0\n1,abc\n")
     with pytest.raises(MelodyError, match="line 3"):
         melody.read_melody_csv(str(p))
+
+
+def test_hold_to_cuts_or_holds_the_last_value():
+    np.testing.assert_array_equal(melody.hold_to([1.0, 2.0, 3.0], 2), [1.0, 2.0])
+    np.testing.assert_array_equal(melody.hold_to([1.0, 2.0], 4), [1.0, 2.0, 2.0, 2.0])
+    np.testing.assert_array_equal(melody.hold_to([], 3), [0.0, 0.0, 0.0])

@@ -26,7 +26,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from dance_synth_addon.core import beatsync, dejitter, features, footlock, model as model_mod, skeleton, stage, synth, weights as wmod  # noqa: E402
+from dance_synth_addon.core import beatsync, dejitter, features, footlock, melody, model as model_mod, skeleton, stage, synth, weights as wmod  # noqa: E402
 from training import data as data_mod, evaluate  # noqa: E402
 
 STAGE_PERCENTILE = 90
@@ -70,15 +70,14 @@ def _worst_seam(model, style, clip, d, start, k, seconds):
     while they run): random, and driven by the clip's own dance's melody line from where the take
     starts, after the clip and the warm-up."""
     n = int(seconds * model.fps)
-    line = np.asarray(d["melody"], np.float64)[start + synth.fresh_lead(model):][:n]
-    line = np.concatenate([line, np.full(n - len(line), line[-1] if len(line) else 0.0)]) if len(line) < n else line
+    line = melody.hold_to(np.asarray(d["melody"], np.float64)[start + synth.fresh_lead(model):], n)
     seeds, ids = model.seeds, model.seed_styles
     model.seeds, model.seed_styles = clip[None], np.array([model.style_index(style)])
     try:
         out = []
         for j in range(SCREEN_TAKES):
-            for melody in (None, line):
-                m = synth.generate(style, seconds, seed=1000 * k + j, model=model, melody=melody)[0]
+            for drive in (None, line):
+                m = synth.generate(style, seconds, seed=1000 * k + j, model=model, melody=drive)[0]
                 out.append(evaluate.seam_ratio(skeleton.fk(model.skel, m.local_rot, m.root_pos)[0], model.fps))
     finally:
         model.seeds, model.seed_styles = seeds, ids
@@ -89,7 +88,7 @@ def stage_radii(skel, seqs, styles, fps):
     """{style: m}: STAGE_PERCENTILE over the style's training dances of their slow travel."""
     out = {}
     for style in styles:
-        ds = [d for d in seqs if d["style"] == style and not d["valid"] and not d["mirrored"]]
+        ds = data_mod.dances(seqs, style, valid=False)
         if ds:
             out[style] = float(np.percentile([stage.slow_travel(features.decode(skel, d["features"])[1][:, [0, 2]], fps)
                                               for d in ds], STAGE_PERCENTILE))
@@ -100,7 +99,7 @@ def jitter_shares(skel, seqs, styles, fps):
     """{style: share}: the median over the style's training dances of dejitter.jitter_share."""
     out = {}
     for style in styles:
-        ds = [d for d in seqs if d["style"] == style and not d["valid"] and not d["mirrored"]]
+        ds = data_mod.dances(seqs, style, valid=False)
         if ds:
             out[style] = float(np.median([dejitter.jitter_share(evaluate.decode_fk(skel, d["features"])[0], fps)
                                           for d in ds]))
@@ -113,7 +112,7 @@ def step_intervals(skel, seqs, styles, fps):
     exists (weights with the beat-phase input)."""
     out = {}
     for style in styles:
-        ds = [d for d in seqs if d["style"] == style and not d["valid"] and not d["mirrored"]]
+        ds = data_mod.dances(seqs, style, valid=False)
         iv = [np.median(np.diff(b)) for d in ds
               for b in [beatsync.motion_beats(evaluate.decode_fk(skel, d["features"])[0], fps)] if len(b) > 2]
         if iv:
@@ -133,14 +132,14 @@ def choose_pin(scores):
 
 
 def pin_strengths(model, seqs, styles, grid=PIN_GRID, seeds=PIN_SEEDS, seconds=PIN_S, log=print):
-    """{style: strength} of grid (see the module's docstring), and {style: {strength: (median FID_k,
-    foot skating over the training dances')}}. Each take is sampled once with the lock off and
-    locked at every strength (the lock is the last step of a take)."""
+    """{style: strength} of grid (see the module's docstring; each strength's median FID_k and
+    foot skating over the training dances' are logged). Each take is sampled once with the lock
+    off and locked at every strength (the lock is the last step of a take)."""
     out, scores = {}, {}
     fps, skel = model.fps, model.skel
     T = int(round(seconds * fps))
     for style in styles:
-        train = [d for d in seqs if d["style"] == style and not d["valid"] and not d["mirrored"]]
+        train = data_mod.dances(seqs, style, valid=False)
         if not train or model.seed_clips(style) is None:
             continue
         real = [evaluate.decode_fk(skel, d["features"]) for d in train]
@@ -150,10 +149,9 @@ def pin_strengths(model, seqs, styles, grid=PIN_GRID, seeds=PIN_SEEDS, seconds=P
             continue
         takes = []
         for seed in seeds:
-            line = np.asarray(train[seed % len(train)]["melody"], np.float64)[:T]
-            line = np.concatenate([line, np.full(T - len(line), line[-1])]) if len(line) < T else line
-            for melody in (None, line):
-                takes.append(synth.generate(style, seconds, seed=seed, model=model, melody=melody, foot_lock=False)[0])
+            line = melody.hold_to(train[seed % len(train)]["melody"], T)
+            for drive in (None, line):
+                takes.append(synth.generate(style, seconds, seed=seed, model=model, melody=drive, foot_lock=False)[0])
         scores[style] = {}
         for a in grid:
             fid, skate = [], []
@@ -166,7 +164,7 @@ def pin_strengths(model, seqs, styles, grid=PIN_GRID, seeds=PIN_SEEDS, seconds=P
         out[style] = choose_pin(scores[style])
         log(f"  {style}: pin {out[style]:g}; " + ", ".join(f"{a:g}: FID_k {f:.2f}, skating {k:.2f}x"
                                                           for a, (f, k) in scores[style].items()))
-    return out, scores
+    return out
 
 
 def main(argv=None):
@@ -210,7 +208,7 @@ def _pins(tensors, meta, seqs, seconds=PIN_S):
     """Pin strengths of the model (tensors, meta), put into meta's sampling."""
     model = model_mod.Model(loaded=(tensors, meta))
     print("pin strength (of " + ", ".join(f"{g:g}" for g in PIN_GRID) + "):")
-    pins, _ = pin_strengths(model, seqs, meta["styles"], seconds=seconds)
+    pins = pin_strengths(model, seqs, meta["styles"], seconds=seconds)
     meta["sampling"] = dict(meta.get("sampling", {}), pin_strength=pins)
     return pins
 

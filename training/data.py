@@ -433,6 +433,11 @@ def tang_songs(seqs, valid, sr=22050, from_dance_start=True, data_dir=DATA_DIR):
     return out
 
 
+def dances(seqs, style, valid):
+    """The style's recorded dances (not the mirrored copies), validation ones or training ones."""
+    return [d for d in seqs if d["style"] == style and bool(d["valid"]) == valid and not d["mirrored"]]
+
+
 def melody_stats(seqs, styles=STYLES):
     """Per style: mean, std, 5th/95th percentile and the percentiles at melody.QUANTILE_LEVELS
     (what melody.match_to_style maps music onto) of the dance melody line (training split)."""

@@ -120,7 +120,7 @@ def run_generate(args, log=print):
     seconds = args.seconds if args.seconds is not None else (length if length else 20.0)
     if line is not None:
         n = int(round(seconds * model.fps))
-        line = line[:n] if len(line) >= n else np.concatenate([line, np.full(n - len(line), line[-1])])
+        line = melody.hold_to(line, n)
     sync = beat_sync_of_args(args)
     sync_beats = None
     if sync > 0:

@@ -127,6 +127,14 @@ def rank_curve(curve):
     return ((first[:-1] + first[1:] - 1) / 2.0)[inverse] / (len(c) - 1)
 
 
+def hold_to(line, n):
+    """A line (T,) cut to n frames, or held at its last value up to n (an empty line: zeros)."""
+    line = np.asarray(line, np.float64)
+    if len(line) >= n:
+        return line[:n]
+    return np.concatenate([line, np.full(n - len(line), line[-1] if len(line) else 0.0)])
+
+
 def resample_curve(times, values, fps, n_frames):
     """Sample a curve given at `times` (s) at the model rate; holds the ends."""
     times = check_curve(times, "curve times")
