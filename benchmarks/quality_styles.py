@@ -6,7 +6,8 @@ take's window count and scored against the others shows how far real dances spre
 and the supporting foot's slide (the lower foot's ball, at any height: the skating measure misses
 a foot held just over its threshold) as ratios to the validation dances', the seam (fastest joint
 in the first 1.5 s over the take's 99th percentile), frames with a foot more than 1 cm below the
-floor, and travel (farthest from the start within 30 s) beside the validation dances' and the range
+floor, still windows (5 s windows whose horizontal kinetic energy, summed over the joints, is
+under a quarter of the style's training windows' mean: a take standing or swaying in place), and travel (farthest from the start within 30 s) beside the validation dances' and the range
 of all the style's real dances (training ones too: one or two validation dances are not a range;
 modern and salsa dances are 4-21 s long, so theirs is a lower bound for 30 s), and jitter (the
 share of joint-velocity power at 7-15 Hz, core.dejitter) as a ratio to the validation dances', and
@@ -37,6 +38,7 @@ from training.evaluate import foot_points, lowest_foot, skating, travel  # noqa:
 SEAM_S = 1.5
 BELOW_M = 0.01
 SNAP_DEG = 45.0          # a bone turning this far between two frames (30 fps) is a snap on screen
+STILL_SHARE = 0.25       # a 5 s window under this share of its style's mean horizontal kinetic energy is still
 
 
 SEEDS = 8                # 4 hid seams of 2.7-6.7x that 8 show
@@ -70,6 +72,13 @@ def snaps(skel, pos):
     b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-9)
     turn = np.degrees(np.arccos(np.clip(np.sum(b[1:] * b[:-1], axis=-1), -1.0, 1.0))).max(axis=1)
     return 1000.0 * float(np.mean(turn > SNAP_DEG)), float(turn.max())
+
+
+def still_share(windows, ref_mean, J):
+    """The share of kinetic windows (N, 3J) whose horizontal kinetic energy summed over the J joints
+    is under STILL_SHARE of ref_mean (the style's training windows' mean of that sum)."""
+    w = np.asarray(windows)
+    return float(np.mean(w[:, :J].sum(1) < STILL_SHARE * ref_mean)) if len(w) else float("nan")
 
 
 def held_out_real(train_windows, unit, n_windows, draws=HELD_OUT_DRAWS, seed=0):
@@ -112,8 +121,11 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
         train_pos = [E.decode_fk(dskel, d["features"])[0] for d in train]
         train_k = [np.array(E.kinetic_windows(p, fps)) for p in train_pos]
         ref = np.concatenate([k for k in train_k if len(k)])
+        J = len(skel.names)
+        ref_kh = float(ref[:, :J].sum(1).mean())
         val_pg = [E.decode_fk(dskel, d["features"]) for d in val]
-        unit = E.frechet(np.array([k for p, _ in val_pg for k in E.kinetic_windows(p, fps)]), ref)
+        val_k = np.array([k for p, _ in val_pg for k in E.kinetic_windows(p, fps)])
+        unit = E.frechet(val_k, ref)
         real_skate = np.mean([skating(dskel, p, g, fps) for p, g in val_pg])
         real_slide = np.mean([E.support_slide(dskel, p, g, fps) for p, g in val_pg])
         real_travel = [travel(p, fps) for p, _ in val_pg]
@@ -123,7 +135,8 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
         real_snaps = [snaps(dskel, p) for p, _ in val_pg]
         res = {"unit": unit, "real_travel": real_travel, "held_out": held_out_real(train_k, unit, take_windows),
                "all_travel": (min(all_travel), max(all_travel)), "real_below": real_below, "n_val": len(val),
-               "real_snaps": (float(np.mean([r[0] for r in real_snaps])), max(r[1] for r in real_snaps))}
+               "real_snaps": (float(np.mean([r[0] for r in real_snaps])), max(r[1] for r in real_snaps)),
+               "real_still": still_share(val_k, ref_kh, J), "train_still": still_share(ref, ref_kh, J)}
         T = int(seconds * fps)
         for mode in ("random", "music"):
             per_seed = []
@@ -147,7 +160,8 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
                                  "below": float(np.mean(lowest_foot(skel, pos, grot) < -BELOW_M)),
                                  "travel": travel(pos, fps),
                                  "jitter": dejitter.jitter_share(pos[m.lead_in:], fps) / real_jitter,
-                                 "snaps": snaps(skel, pos[m.lead_in:])})
+                                 "snaps": snaps(skel, pos[m.lead_in:]),
+                                 "still": still_share(k, ref_kh, J)})
             res[mode] = per_seed
         rows.append((style, res))
         log(f"{style} done")
@@ -184,11 +198,12 @@ def table(rows):
             "| foot skating (x real) | support foot slide (x real) | 7-15 Hz jitter (x real) "
             "| travel in 30 s, m (validation; all real) |", "|---|---|---|---|---|---|---|---|"]
     defects = ["| style | mode | seam (x p99; median / max) | foot > 1 cm below floor "
-               f"| frames with a bone turning > {SNAP_DEG:g} deg, per 1,000 (largest turn; real) |", "|---|---|---|---|---|"]
+               f"| frames with a bone turning > {SNAP_DEG:g} deg, per 1,000 (largest turn; real) "
+               "| still 5 s windows (%; validation, training dances) |", "|---|---|---|---|---|---|"]
     for style, res in rows:
         if res is None:
             real.append(f"| {style} | - | no validation dances | | | | | |")
-            defects.append(f"| {style} | - | no validation dances | | |")
+            defects.append(f"| {style} | - | no validation dances | | | |")
             continue
         for mode in ("random", "music"):
             r = res[mode]
@@ -203,7 +218,9 @@ def table(rows):
             defects.append(f"| {style} | {mode} | {np.median(seams):.2f} / {np.max(seams):.2f} | "
                            f"{ms([100 * x['below'] for x in r], '{:.1f}')} % (real {100 * res['real_below']:.1f} %) | "
                            f"{np.mean([x['snaps'][0] for x in r]):.1f} ({max(x['snaps'][1] for x in r):.0f} deg; real "
-                           f"{res['real_snaps'][0]:.1f}, {res['real_snaps'][1]:.0f} deg) |")
+                           f"{res['real_snaps'][0]:.1f}, {res['real_snaps'][1]:.0f} deg) | "
+                           f"{ms([100 * x['still'] for x in r], '{:.0f}')} ({100 * res['real_still']:.0f}, "
+                           f"{100 * res['train_still']:.0f}) |")
     return real + ["", "Defects:", ""] + defects
 
 if __name__ == "__main__":

@@ -155,12 +155,23 @@ def test_snaps_count_bones_that_jump_not_twists_about_them():
     assert np.isclose(rate, 1000.0 / (T - 1)) and 99.0 < worst < 101.0
 
 
+def test_still_share_counts_windows_under_a_quarter_of_the_mean_horizontal_energy():
+    qs = _quality_styles()
+    J = 2
+    w = np.zeros((4, 3 * J))
+    w[:, :J] = [[1.0, 1.0], [0.2, 0.2], [0.3, 0.3], [5.0, 0.0]]     # summed: 2, 0.4, 0.6, 5
+    w[:, J:] = 100.0                                                   # vertical energy and acceleration: not counted
+    assert qs.still_share(w, 2.0, J) == 0.25                          # under 0.5: the 0.4 window only
+    assert np.isnan(qs.still_share(np.zeros((0, 3 * J)), 2.0, J))
+
+
 def test_per_style_tables_have_as_many_cells_as_headers():
     qs = _quality_styles()
     take = {"fid_k": 2.0, "skate": 0.5, "slide": 1.0, "seam": 0.9, "below": 0.0, "travel": 3.0, "jitter": 1.0,
-            "snaps": (0.5, 50.0)}
+            "snaps": (0.5, 50.0), "still": 0.1}
     res = {"unit": 1.0, "real_travel": [3.0], "held_out": (1.5, 1.0, 3.0), "all_travel": (2.0, 6.0),
-           "real_below": 0.01, "n_val": 1, "real_snaps": (1.0, 60.0), "random": [take] * 2, "music": [take] * 2}
+           "real_below": 0.01, "n_val": 1, "real_snaps": (1.0, 60.0), "real_still": 0.0, "train_still": 0.02,
+           "random": [take] * 2, "music": [take] * 2}
     lines = qs.table([("waltz", res), ("tango", None)])
     tables, cur = [], []
     for ln in lines + [""]:
