@@ -15,7 +15,7 @@ snaps: frames in which some bone's direction turns more than 45 degrees from the
 Mean and spread over seeds.
 Music mode: the validation dance's own song where the data has audio (Tang: waltz, rumba,
 cha-cha), else (CMU modern, salsa: no audio) the validation dance's own melody line, a held-out
-line; Beat Sync off (benchmarks/beats.py measures it on). Foot skating: the horizontal speed of
+line, played back and forth where it is shorter than the take (core.melody.mirror_to); Beat Sync off (benchmarks/beats.py measures it on). Foot skating: the horizontal speed of
 each foot point within 2.5 cm of the floor, weighted by 2 - 2^(h / 2.5 cm).
 
 The table is the per-style section of benchmarks/RESULTS.md: benchmarks/quality.py writes it with
@@ -145,10 +145,9 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
                 line, src = None, None
                 if mode == "music":
                     if d.get("song") in songs:
-                        line, src = songs[d["song"]], "music"
-                    else:
-                        line, src = np.asarray(d["melody"], np.float64), "curve"
-                    line = melody.hold_to(line, T)
+                        line, src = melody.hold_to(songs[d["song"]], T), "music"
+                    else:       # CMU dances are 4-21 s: their line runs on back and forth
+                        line, src = melody.mirror_to(d["melody"], T), "curve"
                 m = synth.generate(style, seconds, seed=seed, model=model, melody=line,
                                    melody_source=src or "curve")[0]
                 pos, grot = skeleton.fk(skel, m.local_rot, m.root_pos)

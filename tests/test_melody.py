@@ -142,6 +142,13 @@ def test_presets_and_csv(tmp_path):
         melody.read_melody_csv(str(p))
 
 
+def test_mirror_to_cuts_or_plays_the_line_back_and_forth():
+    np.testing.assert_array_equal(melody.mirror_to([1.0, 2.0, 3.0], 2), [1.0, 2.0])
+    np.testing.assert_array_equal(melody.mirror_to([1.0, 2.0, 3.0], 9), [1, 2, 3, 2, 1, 2, 3, 2, 1])
+    np.testing.assert_array_equal(melody.mirror_to([5.0], 3), [5.0, 5.0, 5.0])
+    np.testing.assert_array_equal(melody.mirror_to([], 2), [0.0, 0.0])
+
+
 def test_hold_to_cuts_or_holds_the_last_value():
     np.testing.assert_array_equal(melody.hold_to([1.0, 2.0, 3.0], 2), [1.0, 2.0])
     np.testing.assert_array_equal(melody.hold_to([1.0, 2.0], 4), [1.0, 2.0, 2.0, 2.0])

@@ -70,7 +70,7 @@ def _worst_seam(model, style, clip, d, start, k, seconds):
     while they run): random, and driven by the clip's own dance's melody line from where the take
     starts, after the clip and the warm-up."""
     n = int(seconds * model.fps)
-    line = melody.hold_to(np.asarray(d["melody"], np.float64)[start + synth.fresh_lead(model):], n)
+    line = melody.mirror_to(np.asarray(d["melody"], np.float64)[start + synth.fresh_lead(model):], n)
     seeds, ids = model.seeds, model.seed_styles
     model.seeds, model.seed_styles = clip[None], np.array([model.style_index(style)])
     try:
@@ -149,7 +149,7 @@ def pin_strengths(model, seqs, styles, grid=PIN_GRID, seeds=PIN_SEEDS, seconds=P
             continue
         takes = []
         for seed in seeds:
-            line = melody.hold_to(train[seed % len(train)]["melody"], T)
+            line = melody.mirror_to(train[seed % len(train)]["melody"], T)
             for drive in (None, line):
                 takes.append(synth.generate(style, seconds, seed=seed, model=model, melody=drive, foot_lock=False)[0])
         scores[style] = {}

@@ -135,6 +135,18 @@ def hold_to(line, n):
     return np.concatenate([line, np.full(n - len(line), line[-1] if len(line) else 0.0)])
 
 
+def mirror_to(line, n):
+    """A line (T,) cut to n frames, or run on by playing it back and forth (its last frame, then
+    backwards to its first, then forwards again) up to n: continuous, and every stretch of it is
+    the line's own shape, where holding the last value asks for one level for the rest (a 16 s
+    held-out salsa line ending low held a 30 s take still for 14 s). An empty line: zeros."""
+    line = np.asarray(line, np.float64)
+    if len(line) >= n or len(line) < 2:
+        return hold_to(line, n)
+    period = np.concatenate([line, line[-2:0:-1]])      # forwards, then back, without repeating the ends
+    return np.resize(period, n)
+
+
 def resample_curve(times, values, fps, n_frames):
     """Sample a curve given at `times` (s) at the model rate; holds the ends."""
     times = check_curve(times, "curve times")
