@@ -76,7 +76,7 @@ def measure(arm, rig, act):
         arm_ratio[side] = chain(bl, [mp[n] for n in names]) * rig.matrix_world.to_scale()[0] / (
             chain(sb, names) * arm.matrix_world.to_scale()[0])
     rel = {j: ([], []) for j in ("LeftHand", "RightHand")}
-    low, balls = [], []
+    low, balls, dance_balls = [], [], []
     for f in range(len(contacts)):
         ctx.scene.frame_set(start + f)
         for j in ("LeftHand", "RightHand", "LeftFoot", "RightFoot"):
@@ -95,11 +95,13 @@ def measure(arm, rig, act):
         feet = [np.array(rig.matrix_world @ rig.pose.bones[mp[n]].head) for n in ("LeftFoot", "RightFoot")]
         balls.append([np.array(rig.matrix_world @ rig.pose.bones[mp[side + "Toe"]].head) if side + "Toe" in mp else f
                       for side, f in zip(("Left", "Right"), feet)])
+        dance_balls.append([np.array(arm.matrix_world @ arm.pose.bones[side + "Toe"].head) for side in ("Left", "Right")])
         toes = [np.array(rig.matrix_world @ rig.pose.bones[mp[n]].tail) for n in ("LeftToe", "RightToe") if n in mp]
         low.append(min(p[2] for p in feet + toes))
     balls = np.array(balls)                         # (T, 2, 3)
     fps = bake.scene_fps(ctx.scene)
     v = np.linalg.norm(np.diff(balls[:, :, :2], axis=0), axis=-1) * fps
+    dv = np.linalg.norm(np.diff(np.array(dance_balls)[:, :, :2], axis=0), axis=-1) * fps
     c = contacts[1:] > 0.5
     def err(joints, centred):
         e = []
@@ -112,7 +114,8 @@ def measure(arm, rig, act):
     hands, feet = ("LeftHand", "RightHand"), ("LeftFoot", "RightFoot")
     arms = float(np.mean([np.linalg.norm(np.array(rel[j][1]) - np.array(rel[j][0]), axis=-1).mean() for j in hands])) / leg
     return {"arms": arms, "hands": err(hands, True), "feet": err(feet, True), "hands_abs": err(hands, False), "feet_abs": err(feet, False),
-            "lowest": float(np.min(low) - floor), "contact_speed": float(v[c].mean()) if c.any() else 0.0}
+            "lowest": float(np.min(low) - floor), "contact_speed": float(v[c].mean()) if c.any() else 0.0,
+            "dance_contact_speed": s * float(dv[c].mean()) if c.any() else 0.0}
 
 
 @pytest.mark.parametrize("kind", RIGS)
@@ -223,25 +226,28 @@ def test_bone_map_ui_detect_save_load(dance, tmp_path):
     assert bpy.ops.dance_synth.retarget() == {"FINISHED"}
 
 
-def test_clean_feet_reads_the_take_pin_strength(dance):
-    """Clean Feet pins the target as firmly as the take's pin_strength says (a waltz or rumba take
-    keeps part of its feet's glide): a take marked 0.5 leaves the target's balls sliding more in
-    contact than one marked 1, less than without Clean Feet."""
+def test_clean_feet_pins_or_glides_as_the_take_pin_strength_says(dance):
+    """Clean Feet reads the take's pin_strength: a take whose lock kept part of its feet's glide
+    (marked 0.5, as waltz and rumba are) has the target's balls glide as the dance's own do, scaled
+    to the rig, still planted on its floor; a take marked 1 has them pinned. (The take is generated
+    without its own lock, so its feet drift far.)"""
     from dance_synth_addon import bake, retarget
     from dance_synth_addon.core import bonemap
     arm, take = dance
     rig = build(RIGS[0])
     _, mapping = bonemap.detect([b.name for b in rig.data.bones])
     info = json.loads(take[bake.ACTION_KEY])
-    speed = {}
+    got = {}
     try:
         for pin in (1.0, 0.5):
             take[bake.ACTION_KEY] = json.dumps(dict(info, pin_strength=pin))
-            speed[pin] = measure(arm, rig, retarget.retarget(bpy.context, arm, rig, mapping, clean_feet=True,
-                                                             action=take))["contact_speed"]
-        raw = measure(arm, rig, retarget.retarget(bpy.context, arm, rig, mapping, clean_feet=False,
-                                                  action=take))["contact_speed"]
+            got[pin] = measure(arm, rig, retarget.retarget(bpy.context, arm, rig, mapping, clean_feet=True,
+                                                           action=take))
     finally:
         take[bake.ACTION_KEY] = json.dumps(info)
-    print(f"\nball speed in contact: pin 1 {speed[1.0]:.3f}, pin 0.5 {speed[0.5]:.3f}, no Clean Feet {raw:.3f} m/s")
-    assert speed[1.0] < speed[0.5] < raw
+    dance_speed = got[0.5]["dance_contact_speed"]
+    print(f"\nball speed in contact: pin 1 {got[1.0]['contact_speed']:.3f}, pin 0.5 {got[0.5]['contact_speed']:.3f}, "
+          f"the dance's, scaled {dance_speed:.3f} m/s")
+    assert got[1.0]["contact_speed"] < 0.1 * dance_speed
+    assert abs(got[0.5]["contact_speed"] - dance_speed) < 0.1 * dance_speed
+    assert min(got[p]["lowest"] for p in got) > -0.005        # planted on the floor either way (raw: -7.9 cm)

@@ -97,7 +97,7 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
     root_motion: EnumProperty(name="Root motion", items=[
         ("BONE", "On the hips bone", "Root translation keyed on the rig's hips/root bone"),
         ("OBJECT", "On the armature object", "Root translation keyed on the rig object")], default="BONE")
-    foot_cleanup: BoolProperty(name="Clean feet", default=True, description="Pin the rig's feet during contacts")
+    foot_cleanup: BoolProperty(name="Clean feet", default=True, description="Plant the rig's feet during contacts: pinned, or gliding as the take's feet do where its style keeps part of their glide (waltz, rumba)")
     bone_map: CollectionProperty(type=DanceBoneMapItem)
     bone_map_index: IntProperty()
     bone_map_preset: StringProperty(name="Bone map preset")

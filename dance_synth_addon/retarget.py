@@ -153,8 +153,9 @@ def retarget(context, dance_arm, rig_obj, mapping=None, root_motion="BONE", clea
     # empty, or lying as an importer left it)
     axes = np.concatenate([np.eye(3), bake.to_core(R.T)])
     info = json.loads(action[bake.ACTION_KEY])
+    # a take whose foot lock left part of the model's glide (waltz, rumba): the target glides as it does
     res = rt.retarget(skel, rot, root, rig, mapping, contacts=contacts, clean_feet=clean_feet, axes=axes,
-                      pin=float(info.get("pin_strength", 1.0)))
+                      glide=float(info.get("pin_strength", 1.0)) < 1.0)
     if res.tilt > TILT_WARN_DEG:
         report.append(("WARNING", f"{rig_obj.name}'s rest pose leans {res.tilt:.0f} degrees from world up; "
                                   "the dance follows the rig's own up"))

@@ -77,24 +77,40 @@ def test_a_body_leaning_past_the_snap_keeps_its_own_up():
     assert tilt > 15.0
 
 
-@pytest.mark.parametrize("pin", [1.0, 0.5])
-def test_clean_feet_pins_the_target_as_firmly_as_the_take(pin):
-    """A body dragged 0.3 m over a foot in contact: Clean Feet at the take's pin strength holds the
-    target's ball (pin 1) or leaves it gliding (1 - pin) of the way (the take's own lock already
-    took out pin of it, so a target glides (1 - pin)^2 of the unlocked drift)."""
+def test_clean_feet_pins_the_target_or_lets_it_glide_as_the_dance_does():
+    """A body dragged 0.3 m over a foot in contact, the dance's own lock at pin 0.5 (its ball glides
+    part of the way, as a waltz take's does), onto a rig of other proportions: without Clean Feet
+    the target's ball glides another distance than the dance's (the transfer's own slide); with it
+    the ball stays put, or with glide it moves as the dance's does, scaled to the rig."""
+    from dance_synth_addon.core import footlock
+    from dance_synth_addon.core.skeleton import fk
     skel = Skeleton.default()
-    rig = leaning_rig(lean_m=0.0)
+    base = leaning_rig(lean_m=0.0)
+    heads, tails = base.heads.copy(), base.tails.copy()
+    for side in ("Left", "Right"):                      # knees 15 cm higher: a short thigh, a long shin
+        heads[base.index(side + "Leg"), 1] += 0.15
+        tails[base.index(side + "UpLeg"), 1] += 0.15
+    rig = TargetRig(base.names, base.parents, heads, tails, base.rest)
     T = 60
     rot, root = walk(skel, T, metres=0.3)
     root[:, 0] = 0.0
     root[:, 1] -= 0.02                                  # knees a little bent: every pin reachable
+    rot[:, skel.index["LeftUpLeg"]] = quat.from_axis_angle([1.0, 0.0, 0.0], np.radians(-20.0))
+    rot[:, skel.index["LeftLeg"]] = quat.from_axis_angle([1.0, 0.0, 0.0], np.radians(30.0))   # a bent knee
     contacts = np.zeros((T, 2))
     contacts[5:55] = 1.0
+    rot = footlock.lock_feet(skel, rot, root, contacts, pin=0.5)
+    dance = np.ptp(fk(skel, rot, root)[0][10:50, skel.index["LeftToe"], 2])
     toe = rig.index("LeftToe")
     glide = {}
-    for p, clean in ((None, False), (pin, True)):
-        res = retarget(skel, rot, root, rig, MAPPING, contacts=contacts, clean_feet=clean, pin=p or 1.0)
-        glide[p] = np.ptp(world_positions(rig, res)[10:50, toe, 2])
-    print(f"target ball glides {100 * glide[pin]:.1f} cm at pin {pin} (unlocked {100 * glide[None]:.1f} cm)")
-    assert glide[None] > 0.15
-    np.testing.assert_allclose(glide[pin], (1.0 - pin) * glide[None], atol=3e-3)
+    for name, kw in (("raw", dict(clean_feet=False)), ("pinned", dict(clean_feet=True)),
+                     ("glide", dict(clean_feet=True, glide=True))):
+        res = retarget(skel, rot, root, rig, MAPPING, contacts=contacts, **kw)
+        glide[name] = np.ptp(world_positions(rig, res)[10:50, toe, 2])
+    want = res.scale * dance
+    print(f"dance ball glides {100 * dance:.1f} cm (x{res.scale:.2f} = {100 * want:.1f}); target: "
+          + ", ".join(f"{k} {100 * v:.1f} cm" for k, v in glide.items()))
+    assert 0.07 < dance < 0.13                          # the lock left half of the body's 0.2 m
+    assert abs(glide["raw"] - want) > 0.01              # the transfer slides the target on its own (1.3 cm)
+    assert glide["pinned"] < 3e-3
+    assert abs(glide["glide"] - want) < 3e-3

@@ -157,7 +157,7 @@ def _ramps(T, segments):
     return out
 
 
-def _pinned_goal(ankle, segments, plant=None, pin=1.0):
+def _pinned_goal(ankle, segments, plant=None, pin=1.0, glide=None):
     """Path (T, 3) of the pinned point (ball of the foot, or ankle) -> (goal (T, 3), weight (T,)):
     where it should be, and how pinned it is (the largest of the segments' ramps). On its pin (its
     mean position over the contact) during a contact,
@@ -166,21 +166,30 @@ def _pinned_goal(ankle, segments, plant=None, pin=1.0):
     goal never jumps from one pin to the other in a frame. plant (T,): the point's height with the
     foot's lowest point on the floor (in its pose of that frame); a pin over the highest of those in
     its contact comes down to it, so a planted foot touches the floor instead of hovering.
-    pin < 1: the goal keeps 1 - pin of the point's own horizontal path about its pin (a glide)."""
+    pin < 1: the goal keeps 1 - pin of the point's own horizontal path about its pin (a glide).
+    glide: None, or a path (T, 3) whose horizontal motion about its mean over each contact the pin
+    follows (held at the contact's ends while easing): a retarget target gliding as its dance does."""
     T = len(ankle)
     pull = np.zeros_like(ankle)
     wsum = np.zeros(T)
     weight = np.zeros(T)
     inside = np.zeros(T, bool)
     goal = ankle.copy()
+    frames = np.arange(T)
     for (s, e), w in zip(segments, _ramps(T, segments)):
         p = ankle[s:e].mean(axis=0)
         if plant is not None:
             p[1] = min(p[1], plant[s:e].max())
-        pull += w[:, None] * (p - ankle)
+        if glide is None:
+            at = p
+        else:
+            off = glide[np.clip(frames, s, e - 1)] - glide[s:e].mean(axis=0)
+            off[:, 1] = 0.0
+            at = p + off
+        pull += w[:, None] * (at - ankle)
         wsum += w
         np.maximum(weight, w, out=weight)
-        goal[s:e] = p
+        goal[s:e] = at if glide is None else at[s:e]
         inside[s:e] = True
     eased = ankle + pull / np.maximum(wsum, 1.0)[:, None]
     goal = np.where(inside[:, None], goal, eased)
@@ -190,7 +199,7 @@ def _pinned_goal(ankle, segments, plant=None, pin=1.0):
 
 
 def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=None, clearance=SWING_CLEARANCE,
-              pin=1.0):
+              pin=1.0, glides=None):
     """Pin feet during contacts; returns a new local_rot (root path unchanged).
 
     legs: [(hip, knee, ankle, toe or None)] per contact column (default: the dance skeleton's);
@@ -198,8 +207,10 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
     knee axis, -X of the knee frame); clearance: toe height kept over the floor while a foot is not
     in contact (0: toes only kept above the floor); pin: how much of the model's own horizontal
     glide of a foot in contact the pin takes out (1: none left; the weights' sampling.pin_strength
-    per style, training/calibrate.py), the foot planted on the floor either way. Works on any
-    Skeleton (a retarget target in rest-relative form too).
+    per style, training/calibrate.py), the foot planted on the floor either way; glides: None, or
+    per leg a path (T, 3) of its pinned point (the toe, or the ankle of a leg without one) whose
+    horizontal motion in contact the pin follows (_pinned_goal). Works on any Skeleton (a retarget
+    target in rest-relative form too).
     """
     rot = np.array(local_rot, copy=True)
     T = rot.shape[0]
@@ -214,11 +225,12 @@ def lock_feet(skel, local_rot, root_pos, contacts, floor=0.0, legs=None, hinges=
         # toes round it: salsa skating 0.018-0.045 m/s -> 0.008-0.019); a pin hovering over the
         # floor comes down onto it (plant)
         segs = contact_segments(contacts[:, ci])
+        glide = None if glides is None else glides[ci]
         if toe is None:
-            goal, weight = _pinned_goal(pos[:, ankle], segs, np.full(T, ankle_min), pin)
+            goal, weight = _pinned_goal(pos[:, ankle], segs, np.full(T, ankle_min), pin, glide)
         else:
             lowest = np.minimum(_toe_low(skel, pos, grot, toe)[0], pos[:, ankle, 1])
-            ball, weight = _pinned_goal(pos[:, toe], segs, floor + pos[:, toe, 1] - lowest, pin)
+            ball, weight = _pinned_goal(pos[:, toe], segs, floor + pos[:, toe, 1] - lowest, pin, glide)
             goal = ball + (pos[:, ankle] - pos[:, toe])
         goal[:, 1] = np.maximum(goal[:, 1], ankle_min)
         need = np.linalg.norm(goal - pos[:, ankle], axis=-1) > 1e-5

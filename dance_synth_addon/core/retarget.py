@@ -224,24 +224,26 @@ class RetargetResult:
     facing: float = 0.0      # the rig's rest facing, degrees about up (0 = core +Z)
 
 
-def retarget(skel, local_rot, root_pos, rig, mapping, contacts=None, clean_feet=False, axes=None, pin=1.0):
+def retarget(skel, local_rot, root_pos, rig, mapping, contacts=None, clean_feet=False, axes=None, glide=False):
     """Dance motion -> RetargetResult for `rig` (world space, core axes). mapping: dance joint ->
-    target bone name; axes: as rig_frame's; pin: clean_feet's pin strength (footlock.lock_feet), the
-    take's own (its style's). The dance starts where the rig stands and faces where it faces."""
+    target bone name; axes: as rig_frame's; glide: clean_feet lets the target's feet glide in
+    contact as the dance's do (scaled to the rig; for a take whose foot lock kept part of the
+    model's glide, its style's pin strength under 1), instead of pinning them. The dance starts
+    where the rig stands and faces where it faces."""
     A, tilt, facing = rig_frame(rig, mapping, axes)
     origin = rig.heads[rig.index(mapping["Hips"])].copy()
     own = TargetRig(rig.names, rig.parents, rig.heads - origin, rig.tails - origin, rig.rest).rotated(quat.inv(A))
-    res = _retarget_upright(skel, local_rot, root_pos, own, mapping, contacts, clean_feet, pin)
+    res = _retarget_upright(skel, local_rot, root_pos, own, mapping, contacts, clean_feet, glide)
     res.hips_pos = quat.rotate(A[None], res.hips_pos) + origin
     res.frame, res.tilt, res.facing = A, tilt, facing
     return res
 
 
-def _retarget_upright(skel, local_rot, root_pos, rig, mapping, contacts, clean_feet, pin=1.0):
+def _retarget_upright(skel, local_rot, root_pos, rig, mapping, contacts, clean_feet, glide=False):
     """retarget() for a rig standing Y up and facing +Z (its own frame)."""
     T = local_rot.shape[0]
     N = len(rig.names)
-    _, G = fk(skel, local_rot, root_pos)
+    P, G = fk(skel, local_rot, root_pos)
     Q = alignments(skel, rig, mapping)
     by_bone = {rig.index(b): j for j, b in mapping.items()}
     W = np.zeros((T, N, 4))
@@ -265,7 +267,8 @@ def _retarget_upright(skel, local_rot, root_pos, rig, mapping, contacts, clean_f
     hips_pos[:, [0, 2]] = rig.heads[hips][[0, 2]] + scale * root_pos[:, [0, 2]]
     hips_pos[:, 1] = floor + v_scale * root_pos[:, 1]
     if clean_feet and contacts is not None:
-        W = _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor, pin)
+        W = _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor,
+                        scale * P if glide else None)
     qB = quat.from_matrix(rig.rest)
     basis = np.zeros((T, N, 4))
     for i in range(N):
@@ -275,11 +278,11 @@ def _retarget_upright(skel, local_rot, root_pos, rig, mapping, contacts, clean_f
     return RetargetResult(quat.continuity(basis, axis=0), W, hips_pos, hips, scale, floor)
 
 
-def _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor, pin=1.0):
-    """Foot lock on the target: IK on its legs in rest-relative form, pinned where contacts say, as
-    firmly as the take was (a take that kept part of its feet's glide keeps part of the target's;
-    what the dance's lock left of it is pinned again, so the target glides (1 - pin)^2 of the model's
-    own drift where the dance glides 1 - pin)."""
+def _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor, dance_pos=None):
+    """Foot lock on the target: IK on its legs in rest-relative form, pinned where contacts say.
+    dance_pos: None (pinned), or the dance's joint positions (T, J, 3) scaled to the rig, whose
+    balls' (or ankles') horizontal glide in contact the target's follow: the target slides as
+    far as the dance does, and only what the transfer adds is taken out."""
     rs = rig.rest_relative_skeleton()
     T = W.shape[0]
     local = np.zeros_like(W)
@@ -287,14 +290,17 @@ def _clean_feet(skel, G, rig, mapping, W, hips, hips_pos, contacts, floor, pin=1
         local[:, i] = W[:, i] if p < 0 else quat.mul(quat.inv(W[:, p]), W[:, i])
     # fk of the rest-relative skeleton puts bone 0 at root_pos; the hips may sit below other roots
     root = hips_pos - rs.rest_positions()[hips]   # bone 0's head, with the chain above the hips at rest
-    legs, hinges = [], []
+    legs, hinges, glides = [], [], []
     for side in ("Left", "Right"):
         idx = [rig.index(mapping[side + n]) for n in ("UpLeg", "Leg", "Foot")]
         toe = rig.index(mapping[side + "Toe"]) if side + "Toe" in mapping else None
         legs.append(tuple(idx) + (toe,))
+        if dance_pos is not None:
+            glides.append(dance_pos[:, skel.index[side + ("Foot" if toe is None else "Toe")]])
         knee_src = G[:, skel.index[side + "Leg"]]
         hinges.append(quat.rotate(knee_src, np.broadcast_to([-1.0, 0.0, 0.0], (T, 3))))
-    local = footlock.lock_feet(rs, local, root, contacts, floor=floor, legs=legs, hinges=hinges, pin=pin)
+    local = footlock.lock_feet(rs, local, root, contacts, floor=floor, legs=legs, hinges=hinges,
+                               glides=glides if dance_pos is not None else None)
     _, Wn = fk(rs, local, root)
     return Wn
 
