@@ -369,8 +369,8 @@ def make_clips(cfg, model, ac, seqs, songs, skel, log=print):
     rng = np.random.default_rng(cfg.seed)
     clips = []
     for si, style in enumerate(cfg.styles):
-        pool = [d for d in seqs if d["style"] == style and d["valid"] and not d["mirrored"]] or \
-               [d for d in seqs if d["style"] == style and not d["mirrored"]]
+        pool = data_mod.dances(seqs, style, valid=True) or \
+               [d for d in seqs if d["style"] == style and not d["mirrored"]]    # tango: every dance, in order
         for g in range(cfg.seeds):
             d = pool[g % len(pool)]
             o = int(rng.integers(0, max(1, len(d["features"]) - S)))
@@ -547,8 +547,8 @@ def melody_consistency(cfg, model, seqs, songs, gains=(None, 0.0)):
     curves += [("music", name, line[:T]) for name, line, _ in songs if len(line) >= T]
     rows = []
     for style in cfg.styles:
-        own = [("data", d["name"], d["melody"][:T].astype(np.float64)) for d in seqs
-               if d["style"] == style and d["valid"] and not d["mirrored"] and len(d["melody"]) >= T]
+        own = [("data", d["name"], d["melody"][:T].astype(np.float64)) for d in data_mod.dances(seqs, style, valid=True)
+               if len(d["melody"]) >= T]
         for kind, name, curve in curves + own[:2]:
             r = {}
             for g in gains:

@@ -54,12 +54,7 @@ def requested_line(model, style, melody, n_frames, source="curve"):
     """
     if source not in MELODY_SOURCES:
         raise InputError(f"melody source must be one of {', '.join(MELODY_SOURCES)}, got {source!r}")
-    v = melody_mod.check_curve(melody)
-    if len(v) != n_frames:  # stretch/hold so the curve covers the dance
-        if len(v) > n_frames:
-            v = v[:n_frames]
-        else:
-            v = np.concatenate([v, np.full(n_frames - len(v), v[-1])])
+    v = melody_mod.hold_to(melody_mod.check_curve(melody), n_frames)    # cut, or held to cover the dance
     fit = melody_mod.match_to_style if source == "music" else melody_mod.fit_to_style
     return fit(v, model.melody_stats[style])
 
