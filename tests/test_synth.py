@@ -599,6 +599,32 @@ def test_foot_lock_turns_a_foot_pointing_through_the_floor_smoothly():
     assert turn < turn0 + 1.0
 
 
+def _largest_bone_turn(skel, pos):
+    """Degrees: the largest turn of any bone's direction between two frames."""
+    worst = 0.0
+    for j, p in enumerate(skel.parents):
+        if p >= 0:
+            b = pos[:, j] - pos[:, p]
+            b /= np.linalg.norm(b, axis=-1, keepdims=True)
+            worst = max(worst, float(np.degrees(np.arccos(np.clip(np.sum(b[1:] * b[:-1], -1), -1.0, 1.0))).max()))
+    return worst
+
+
+def test_foot_lock_keeps_the_thigh_when_a_folded_knee_passes_180_degrees():
+    """A generated modern take (40 frames of it, tests/data/modern_kick_take.npz, as sampled with the
+    lock off): the right foot leaves a contact into a high kick, its knee folding past 180 degrees
+    with the ankle 7 cm from the hip. Choosing the knee's solution by its bend alone kept the one
+    whose thigh points the other way: the thigh turned 152 degrees in a frame. The lock adds no
+    turn to the take's own."""
+    z = np.load(os.path.join(os.path.dirname(__file__), "data", "modern_kick_take.npz"))
+    skel = Skeleton.default()
+    own = _largest_bone_turn(skel, fk(skel, z["local_rot"], z["root_pos"])[0])
+    locked = footlock.lock_feet(skel, z["local_rot"], z["root_pos"], z["contacts"])
+    got = _largest_bone_turn(skel, fk(skel, locked, z["root_pos"])[0])
+    print(f"largest bone turn: the take's own {own:.1f}, locked {got:.1f} deg a frame")
+    assert got < own + 1.0
+
+
 @pytest.mark.parametrize("pin", [1.0, 0.5, 0.0])
 def test_foot_lock_pin_strength_leaves_that_share_of_the_glide(pin):
     """A contact foot the body drags 0.3 m: pin 1 holds its ball, pin 0.5 lets it glide half as far

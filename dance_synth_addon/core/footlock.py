@@ -16,6 +16,7 @@ SWING_CLEARANCE = 0.025    # m: a swinging foot's toes stay this far over the fl
 LIFT_PASSES = 3
 STEEP_DEG = (50.0, 80.0)   # a foot pointing this far down rises instead of pitching (lock_feet)
 RISE_EASE_FRAMES = 3       # a rise eased in and out over +-3 frames (it starts where the toes meet the floor)
+THIGH_FREE = math.radians(45.0)   # a thigh turning further in a frame is a snap (knee_turns avoids it)
 SOFT_REACH = 0.02          # the last 2 % of a leg's reach approached exponentially, never reached:
                            # at full stretch a pinned knee swung with every mm of its goal (87 % of
                            # the lock's knee spikes over 20 m/s^2 inside pins, waltz and rumba)
@@ -79,34 +80,65 @@ def _wrap(x):
     return (x + math.pi) % (2 * math.pi) - math.pi
 
 
+def _thigh_after(leg, theta, target):
+    """(T, 3) unit thigh directions after turning the knee by theta (T,) about the hinge and then
+    the thigh by the least rotation that points the leg at target (T, 3): where _reach puts it."""
+    c_turned = quat.rotate(quat.from_axis_angle(leg.h, theta), leg.w_par + leg.w_perp)
+    hip_to_ankle = c_turned - leg.u                       # b + R w - a, with a - b = u
+    thigh = quat.rotate(quat.between(hip_to_ankle, target - leg.a), -leg.u)
+    return thigh / np.maximum(np.linalg.norm(thigh, axis=-1, keepdims=True), 1e-12)
+
+
 def knee_turns(leg, c, goal, need):
     """(T,) knee turn about the hinge of leg (a HingeLeg, c its ankles) per frame (0 where the leg
-    is left as it is), choosing of its two solutions the one whose bend is nearest the last frame's. (Two-bone IK in the
+    is left as it is), choosing of its two solutions the one nearest the last frame's: by its bend,
+    and, where one would turn the thigh more than THIGH_FREE in the frame, by that too (so a
+    straight knee still bends to the hinge's side at a tie). (Two-bone IK in the
     leg's own bend plane keeps the input's side; where the input's knee is near straight while
     the ankle is pinned far from where the input put it, that plane and side swing with the
     input's small bend, and the IK's whole bend with them: measured 40 degrees one way, 44 the
-    other in the next frame, rumba.) After a pin, a knee left on the other solution stays on it
-    (IK onto its own ankle) until the input's own bend is the nearer."""
+    other in the next frame, rumba. The thigh counts too: a knee folded past 180 degrees, its
+    ankle a few cm from the hip, has a solution whose bend is the nearest but whose thigh points
+    the other way: measured 151 degrees in a frame, a modern kick.) After a pin, a knee left on
+    the other solution stays on it (IK onto its own ankle) until the input's own is the nearer."""
     theta, bends = leg.solve(goal, soft=SOFT_REACH)
     theta_own, bends_own = leg.solve(c)
     in_bend = leg.bend_in
     out = np.zeros(len(c))
-    prev, tail = float(in_bend[0]), False
-    th, bd, tho, bdo = theta.tolist(), bends.tolist(), theta_own.tolist(), bends_own.tolist()
+    # the other solution onto its own ankle (not the zero turn), for the frames after a pin
+    pick = np.abs(theta_own[:, 0]) < np.abs(theta_own[:, 1])
+    other_t = np.where(pick, theta_own[:, 1], theta_own[:, 0])
+    other_b = np.where(pick, bends_own[:, 1], bends_own[:, 0])
+    acted = need.any()
+    thighs = [_thigh_after(leg, theta[:, k], goal) for k in (0, 1)] if acted else None
+    own_thigh = -leg.u / np.maximum(np.linalg.norm(leg.u, axis=-1, keepdims=True), 1e-12)
+    other_thigh = _thigh_after(leg, other_t, c)
+
+    # Python floats and lists in the frame loop: numpy calls on 3-vectors cost microseconds each
+    th, bd, ot, ob = theta.tolist(), bends.tolist(), other_t.tolist(), other_b.tolist()
+    T0, T1 = (x.tolist() for x in thighs) if acted else (None, None)
+    own, oth = own_thigh.tolist(), other_thigh.tolist()
+
+    def cost(bend, thigh, prev_bend, prev_thigh):     # the bend's change, plus a thigh turn past THIGH_FREE
+        d = thigh[0] * prev_thigh[0] + thigh[1] * prev_thigh[1] + thigh[2] * prev_thigh[2]
+        return abs(_wrap(bend - prev_bend)) + max(0.0, math.acos(-1.0 if d < -1.0 else 1.0 if d > 1.0 else d) - THIGH_FREE)
+
+    prev, prev_th, tail = float(in_bend[0]), own[0], False
     for t, (nt, bi) in enumerate(zip(need.tolist(), in_bend.tolist())):
         if nt:
-            (t0, t1), (b0, b1) = th[t], bd[t]
-            out[t], prev = (t0, b0) if abs(_wrap(b0 - prev)) <= abs(_wrap(b1 - prev)) else (t1, b1)
-            tail = abs(_wrap(prev - bi)) > 1e-3
-        elif tail:      # the solution onto its own ankle that is not the zero turn
-            (t0, t1), (b0, b1) = tho[t], bdo[t]
-            other = (t1, b1) if abs(t0) < abs(t1) else (t0, b0)
-            if abs(_wrap(other[1] - prev)) < abs(_wrap(bi - prev)):
-                out[t], prev = other
+            (b0, b1), (t0, t1) = bd[t], th[t]
+            if cost(b0, T0[t], prev, prev_th) <= cost(b1, T1[t], prev, prev_th):
+                out[t], prev, prev_th = t0, b0, T0[t]
             else:
-                tail, prev = False, bi
+                out[t], prev, prev_th = t1, b1, T1[t]
+            tail = abs(_wrap(prev - bi)) > 1e-3
+        elif tail:
+            if cost(ob[t], oth[t], prev, prev_th) < cost(bi, own[t], prev, prev_th):
+                out[t], prev, prev_th = ot[t], ob[t], oth[t]
+            else:
+                tail, prev, prev_th = False, bi, own[t]
         else:
-            prev = bi
+            prev, prev_th = bi, own[t]
     return out
 
 
