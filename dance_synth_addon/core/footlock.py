@@ -114,31 +114,40 @@ def knee_turns(leg, c, goal, need):
     own_thigh = -leg.u / np.maximum(np.linalg.norm(leg.u, axis=-1, keepdims=True), 1e-12)
     other_thigh = _thigh_after(leg, other_t, c)
 
-    # Python floats and lists in the frame loop: numpy calls on 3-vectors cost microseconds each
+    # the bend decides; only where its pick would turn the thigh past THIGH_FREE are both costs
+    # weighed in full (the same choice as weighing them always: the other's cost is no lower)
     th, bd, ot, ob = theta.tolist(), bends.tolist(), other_t.tolist(), other_b.tolist()
-    T0, T1 = (x.tolist() for x in thighs) if acted else (None, None)
-    own, oth = own_thigh.tolist(), other_thigh.tolist()
+    T0, T1 = thighs if acted else (None, None)
+    cos_free = math.cos(THIGH_FREE)
 
-    def cost(bend, thigh, prev_bend, prev_thigh):     # the bend's change, plus a thigh turn past THIGH_FREE
-        d = thigh[0] * prev_thigh[0] + thigh[1] * prev_thigh[1] + thigh[2] * prev_thigh[2]
-        return abs(_wrap(bend - prev_bend)) + max(0.0, math.acos(-1.0 if d < -1.0 else 1.0 if d > 1.0 else d) - THIGH_FREE)
+    def past(x, t, p):              # radians past THIGH_FREE the thigh x[t] turns from p = (array, frame)
+        d = float(np.dot(x[t], p[0][p[1]]))
+        return 0.0 if d >= cos_free else math.acos(max(-1.0, d)) - THIGH_FREE
 
-    prev, prev_th, tail = float(in_bend[0]), own[0], False
+    def choose(ca, cb, xa, xb, t, p):   # True: candidate a (bend costs ca, cb; thighs xa[t], xb[t])
+        if ca <= cb:
+            pa = past(xa, t, p)
+            return pa == 0.0 or ca + pa <= cb + past(xb, t, p)
+        pb = past(xb, t, p)
+        return pb != 0.0 and ca + past(xa, t, p) <= cb + pb
+
+    prev, prev_th, tail = float(in_bend[0]), (own_thigh, 0), False     # prev_th: (array, frame)
     for t, (nt, bi) in enumerate(zip(need.tolist(), in_bend.tolist())):
         if nt:
             (b0, b1), (t0, t1) = bd[t], th[t]
-            if cost(b0, T0[t], prev, prev_th) <= cost(b1, T1[t], prev, prev_th):
-                out[t], prev, prev_th = t0, b0, T0[t]
+            if choose(abs(_wrap(b0 - prev)), abs(_wrap(b1 - prev)), T0, T1, t, prev_th):
+                out[t], prev, prev_th = t0, b0, (T0, t)
             else:
-                out[t], prev, prev_th = t1, b1, T1[t]
+                out[t], prev, prev_th = t1, b1, (T1, t)
             tail = abs(_wrap(prev - bi)) > 1e-3
         elif tail:
-            if cost(ob[t], oth[t], prev, prev_th) < cost(bi, own[t], prev, prev_th):
-                out[t], prev, prev_th = ot[t], ob[t], oth[t]
+            c_other, c_own = abs(_wrap(ob[t] - prev)), abs(_wrap(bi - prev))
+            if not choose(c_own, c_other, own_thigh, other_thigh, t, prev_th):     # the other, strictly nearer
+                out[t], prev, prev_th = ot[t], ob[t], (other_thigh, t)
             else:
-                tail, prev, prev_th = False, bi, own[t]
+                tail, prev, prev_th = False, bi, (own_thigh, t)
         else:
-            prev, prev_th = bi, own[t]
+            prev, prev_th = bi, (own_thigh, t)
     return out
 
 
