@@ -16,7 +16,7 @@ unit of the benchmarks, and the pin seeds are not the benchmarks' seeds.
 
     python training/calibrate.py [WEIGHTS] [--data-dir DIR] [--dry-run] [--seed-candidates 32]
                                  [--screen-seconds 30]      # about 27 minutes on the bundled weights
-    python training/calibrate.py [WEIGHTS] --pin-only       # the pin strengths alone, 5 minutes
+    python training/calibrate.py [WEIGHTS] --pin-only       # the pin strengths alone, about 2 minutes
 """
 import argparse
 import os

@@ -109,15 +109,13 @@ def knee_turns(leg, c, goal, need):
     pick = np.abs(theta_own[:, 0]) < np.abs(theta_own[:, 1])
     other_t = np.where(pick, theta_own[:, 1], theta_own[:, 0])
     other_b = np.where(pick, bends_own[:, 1], bends_own[:, 0])
-    acted = need.any()
-    thighs = [_thigh_after(leg, theta[:, k], goal) for k in (0, 1)] if acted else None
+    T0, T1 = (_thigh_after(leg, theta[:, k], goal) for k in (0, 1))
     own_thigh = -leg.u / np.maximum(np.linalg.norm(leg.u, axis=-1, keepdims=True), 1e-12)
     other_thigh = _thigh_after(leg, other_t, c)
 
     # the bend decides; only where its pick would turn the thigh past THIGH_FREE are both costs
     # weighed in full (the same choice as weighing them always: the other's cost is no lower)
     th, bd, ot, ob = theta.tolist(), bends.tolist(), other_t.tolist(), other_b.tolist()
-    T0, T1 = thighs if acted else (None, None)
     cos_free = math.cos(THIGH_FREE)
 
     def past(x, t, p):              # radians past THIGH_FREE the thigh x[t] turns from p = (array, frame)
@@ -222,7 +220,7 @@ def _pinned_goal(ankle, segments, plant=None, pin=1.0, glide=None):
         if plant is not None:
             p[1] = min(p[1], plant[s:e].max())
         if glide is None:
-            at = p
+            at = np.broadcast_to(p, ankle.shape)
         else:
             off = glide[np.clip(frames, s, e - 1)] - glide[s:e].mean(axis=0)
             off[:, 1] = 0.0
@@ -230,7 +228,7 @@ def _pinned_goal(ankle, segments, plant=None, pin=1.0, glide=None):
         pull += w[:, None] * (at - ankle)
         wsum += w
         np.maximum(weight, w, out=weight)
-        goal[s:e] = at if glide is None else at[s:e]
+        goal[s:e] = at[s:e]
         inside[s:e] = True
     eased = ankle + pull / np.maximum(wsum, 1.0)[:, None]
     goal = np.where(inside[:, None], goal, eased)
