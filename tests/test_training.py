@@ -537,3 +537,55 @@ def test_beat_phase_input_grows_a_checkpoint_exactly_and_reaches_the_runtime(tmp
     m = synth.generate("salsa", 3.0, seed=1, model=model, melody=np.linspace(0, 1, 90), melody_source="music",
                        beats=np.arange(0.2, 3.0, 0.5), beat_sync=1.0)[0]
     assert np.all(np.isfinite(m.local_rot))
+
+
+def test_a_take_that_swings_in_from_another_pose_starts_where_the_dance_does():
+    """Arms swinging in over the first frames at several times the take's usual speed are cut
+    (to where it first slows to its median); a take that opens dancing, even fast, is kept whole."""
+    fps, T = 120.0, 1200
+    t = np.arange(T) / fps
+    hand = np.stack([0.3 * np.sin(2 * np.pi * 1.0 * t), 1.2 + 0.1 * np.sin(2 * np.pi * 2.0 * t), np.zeros(T)], axis=1)
+    lm = {"Hips": np.stack([0.2 * np.sin(t), np.full(T, 0.9), np.zeros(T)], axis=1), "LeftHand": hand.copy()}
+    assert D.trim_glitched_start(lm, fps) is lm                     # a dance from its first frame
+    swung = {k: v.copy() for k, v in lm.items()}
+    swung["LeftHand"][:4] += np.linspace(0.5, 0.0, 5)[:4, None] * np.array([0.0, 1.0, 0.0])   # 15 m/s down
+    out = D.trim_glitched_start(swung, fps)
+    n = len(out["Hips"])
+    assert T - 30 <= n <= T - 4 and all(len(v) == n for v in out.values())
+    v = np.linalg.norm(np.diff(out["LeftHand"], axis=0), axis=-1) * fps
+    assert v[0] < 2.0 * np.median(v)
+    fast = {k: v * 1.0 for k, v in lm.items()}                      # fast all through: not a glitch
+    fast["LeftHand"] = hand * 8.0
+    assert D.trim_glitched_start(fast, fps) is fast
+
+
+@pytest.mark.skipif(not os.path.isdir(D.DATA_DIR), reason=f"training data not found at {D.DATA_DIR}")
+def test_the_real_takes_lose_only_the_salsa_swing_in():
+    """On the data as shipped: every CMU salsa take loses its swing-in (4 frames at 120 fps in
+    21 of 22, 22 in one whose arms settle slower); no Tang or CMU modern take loses any."""
+    cuts = {}
+    for kind, path in D.list_sources():
+        s = D.read_source(kind, path)
+        n0 = len(s.landmarks["Hips"])
+        cuts.setdefault(kind, []).append(n0 - len(D.trim_glitched_start(s.landmarks, s.fps)["Hips"]))
+    assert len(cuts["salsa"]) >= 20 and all(3 <= c <= D.GLITCH_MAX_S * 120 for c in cuts["salsa"])
+    assert np.median(cuts["salsa"]) == 4
+    assert not any(cuts["tang"]) and not any(cuts["modern"])
+
+
+def test_toes_of_a_rig_without_toe_joints_turn_smoothly_through_a_pointed_foot():
+    """A foot pitching from level through vertical and a little past it (its level part crossing
+    zero): the toe stays level while the foot is under 60 degrees and never jumps between frames;
+    level toes alone flip by 180 degrees within two frames where the foot passes vertical."""
+    a = np.radians(np.linspace(0.0, 100.0, 101))                     # pitch down past vertical
+    foot = 0.1 * np.stack([np.full_like(a, 1e-4), -np.sin(a), np.cos(a)], axis=1)
+    d = D.toe_direction(foot)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-9)
+    flat = np.degrees(a) < 59.0
+    np.testing.assert_allclose(d[flat], np.broadcast_to([0.0, 0.0, 1.0], d[flat].shape), atol=2e-3)
+    turn = np.degrees(np.arccos(np.clip(np.sum(d[1:] * d[:-1], axis=1), -1.0, 1.0)))
+    assert turn.max() < 10.0
+    level = foot * np.array([1.0, 0.0, 1.0])
+    level /= np.linalg.norm(level, axis=1, keepdims=True)
+    assert np.degrees(np.arccos(np.clip(np.sum(level[1:] * level[:-1], axis=1), -1, 1))).max() > 60.0
+    assert level[0] @ level[-1] < -0.99

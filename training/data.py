@@ -157,12 +157,27 @@ def _bvh_landmarks(data, names_map, unit, path):
             fj = idx[names_map[side + "Foot"]]
             end = np.asarray(data.end_sites.get(data.names[fj], [0.0, -0.05, 0.12]))
             lm[side + "Toe"] = (pos[:, fj] + quat.rotate(rot[:, fj], np.broadcast_to(end, (len(pos), 3)))) * unit
-            fdir = lm[side + "Toe"] - lm[side + "Foot"]
-            fdir[:, 1] = 0.0
-            lm[side + "ToeTip"] = lm[side + "Toe"] + 0.05 * fdir / np.maximum(np.linalg.norm(fdir, axis=-1, keepdims=True), 1e-6)
+            lm[side + "ToeTip"] = lm[side + "Toe"] + 0.05 * toe_direction(lm[side + "Toe"] - lm[side + "Foot"])
         else:
             lm[side + "ToeTip"] = P(side + "ToeTip")
     return lm
+
+
+STEEP_FOOT_COS = 0.5     # a foot steeper than 60 degrees: its toes turn down with it
+
+
+def toe_direction(foot):
+    """(T, 3) ankle-to-ball vectors -> unit toe directions for a rig with no toe joint: level
+    (toes flat) while the foot is within 60 degrees of level, turning down with a steeper foot to
+    its own direction when vertical. Always level, the toes of a foot pointing down flipped by up
+    to 177 degrees in one frame as its small level part crossed zero (CMU salsa: 12-37 such frames
+    a take for a follow's left foot)."""
+    n = np.maximum(np.linalg.norm(foot, axis=-1, keepdims=True), 1e-9)
+    level = foot * np.array([1.0, 0.0, 1.0])
+    h = np.linalg.norm(level, axis=-1, keepdims=True)
+    w = np.clip(h / n / STEEP_FOOT_COS, 0.0, 1.0)
+    d = w * level / np.maximum(h, 1e-9) + (1.0 - w) * foot / n
+    return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
 
 
 def read_cmu_bvh(path, style, names_map, unit):
@@ -322,6 +337,25 @@ def to_skeleton(seq, skel, fps):
             "scale": float(scale)}
 
 
+GLITCH_SPEED = 5.0      # a first frame this many times the take's median speed is not dance ...
+GLITCH_MAX_S = 0.25     # ... and is cut up to where the take first slows to its median, at most this long
+
+
+def trim_glitched_start(lm, fps):
+    """Landmarks {name: (T, 3)} without a glitched start. Every CMU salsa take opens with its arms
+    swinging in from another pose: a hand at 17-27 m/s over the first 3-4 frames at 120 fps, 6-14x
+    the take's median fastest-joint speed (every other take here opens at 0.1-1.9x). Kept, it
+    was one frame at 30 fps whose spike the smoothed melody line spread over its first 10 frames
+    (2-3x the line's median), and every window holding it."""
+    v = np.stack([np.linalg.norm(np.diff(x, axis=0), axis=-1) for x in lm.values()], axis=1).max(axis=1) * fps
+    if len(v) < 2 or v[0] <= GLITCH_SPEED * np.median(v):
+        return lm
+    cut = int(np.argmax(v <= np.median(v)))
+    if cut == 0 or cut > GLITCH_MAX_S * fps:
+        return lm
+    return {k: x[cut:] for k, x in lm.items()}
+
+
 def build_dataset(fps=30.0, data_dir=DATA_DIR, log=print):
     """Read everything, solve, encode. Returns (skel, list of sequence dicts, summary, skipped)."""
     seqs, skipped = [], []
@@ -332,6 +366,7 @@ def build_dataset(fps=30.0, data_dir=DATA_DIR, log=print):
             skipped.append((path, str(e)))
             log(f"SKIP {path}: {e}")
             continue
+        s.landmarks = trim_glitched_start(s.landmarks, s.fps)
         T = next(iter(s.landmarks.values())).shape[0]
         if T / s.fps * fps < 60:
             skipped.append((path, f"only {T} frames, shorter than 2 s"))
