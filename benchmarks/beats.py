@@ -32,7 +32,7 @@ sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 import quality_styles as Q  # noqa: E402
 from test_beats import f_measure  # noqa: E402
-from dance_synth_addon.core import audio, beats, beatsync, melody, skeleton, synth  # noqa: E402
+from dance_synth_addon.core import audio, beats, beatsync, blas, melody, skeleton, synth  # noqa: E402
 from training import data as data_mod, evaluate as E  # noqa: E402
 
 
@@ -158,7 +158,8 @@ def main():
                            f"{f2(mean[7])} | {f2(mean[8], 1)} | {paired} |")
         print(style, "done", flush=True)
     lines += ["", "## Dance on the beat, Beat Sync off vs on", "",
-              f"Music-driven takes of the song's first 40 s, {args.seeds} seeds; mean (± std over seeds of BAS - control).",
+              f"Music-driven takes of the song's first 40 s, {args.seeds} seeds (OpenBLAS kernels {blas.core_name()}: "
+              "other kernels sample other dances from the same seeds); mean (± std over seeds of BAS - control).",
               ""] + out
     print("\n".join(lines))
     with open(args.out, "w") as f:

@@ -333,3 +333,13 @@ def test_fuzz_bone_maps(tmp_path):
     raw = json.dumps({"name": "m", "map": {"Hips": "hips", "Spine": "spine", "LeftFoot": "foot.L"},
                       "properties": {"thigh.L": {"ik_fk": 1.0}}, "parents": {"a": "b"}}).encode()
     fuzz_file(raw, bonemap.load_map_file, InputError, 9, tmp_path / "m.json")
+
+
+@pytest.mark.skipif(not __import__("dance_synth_addon.core.blas", fromlist=["x"]).pinned_ok(),
+                    reason="numpy's BLAS is not OpenBLAS here")
+def test_blas_core_name_is_the_kernel_threadpoolctl_reports():
+    """The kernels a take's floats depend on (benchmarks print them), read as threadpoolctl does."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    from dance_synth_addon.core import blas
+    arch = {i.get("architecture") for i in threadpoolctl.threadpool_info() if i["internal_api"] == "openblas"}
+    assert blas.core_name() in arch and blas.core_name() != "unknown"
