@@ -643,3 +643,55 @@ def test_foot_lock_pin_strength_leaves_that_share_of_the_glide(pin):
     print(f"pin {pin}: ball glides {100 * glide:.1f} cm (unlocked {100 * glide0:.1f} cm)")
     np.testing.assert_allclose(glide, (1.0 - pin) * glide0, atol=2e-3)
     assert np.abs(p[10:50, 1] - p[10:50, 1].mean()).max() < 1e-3
+
+
+def _melody_level_frames(model, levels):
+    """Normalised feature frames (T, D) whose melody joints' velocity features sum to `levels` (m/s)."""
+    from dance_synth_addon.core import features
+    sp = features.melody_speed_index(model.skel)
+    X = np.zeros((len(levels), model.D), np.float32)
+    v = np.zeros((len(levels),) + sp.shape)
+    v[..., 0] = np.asarray(levels)[:, None] / sp.shape[0]
+    X[:, sp.ravel()] = ((v.reshape(len(levels), -1) - model.mean[sp.ravel()]) / model.std[sp.ravel()])
+    return X
+
+
+def test_still_start_is_half_way_into_the_first_still_window(tiny_model):
+    """Moving at the style's mean + 1 std for 10 s, at mean - 2 std for 10 s, moving again: the
+    5 s mean over frames e .. e + 149 first falls under mean - 1.2 std at e = 261, so the take
+    stands still from 261 + 75 = 336 on; not after frame 600, nor under -3 std."""
+    st = tiny_model.melody_stats["waltz"]
+    lv = np.concatenate([np.full(300, st["mean"] + st["std"]), np.full(300, st["mean"] - 2 * st["std"]),
+                         np.full(300, st["mean"] + st["std"])])
+    X = _melody_level_frames(tiny_model, lv)
+    assert synth.still_start(tiny_model, "waltz", X, 0, z=-1.2) == 336
+    assert synth.still_start(tiny_model, "waltz", X, 600, z=-1.2) is None
+    assert synth.still_start(tiny_model, "waltz", X, 0, z=-3.0) is None
+    assert synth.still_start(tiny_model, "waltz", X[:100], 0, z=-1.2) is None     # shorter than a window
+    assert synth.melody_level(tiny_model, X[:0]).shape == (0,)
+    np.testing.assert_allclose(synth.melody_level(tiny_model, X), lv, rtol=1e-5)
+
+
+def test_a_still_random_take_goes_on_afresh_with_pose_and_velocity_continuous():
+    """The bundled model told that every window stands still (still_z over the mean): the take
+    goes on as a fresh one from its join, the same dance every time; at each join the root and
+    every joint's rotation move on with the velocity they had (inertialized), not with a jump."""
+    model = synth.load_model()
+    model.still_z = {"waltz": 5.0}
+    kw = dict(model=model, keep_on_stage=False, foot_lock=False, dejitter=False)   # the steps after the joins
+    a = synth.generate("waltz", 12.0, seed=2, **kw)[0]
+    b = synth.generate("waltz", 12.0, seed=2, **kw)[0]
+    off = synth.generate("waltz", 12.0, seed=2, keep_moving=False, **kw)[0]
+    joins = [int(round(t * a.fps)) for t in a.info["fresh_from_s"]]
+    assert joins and "fresh_from_s" not in off.info
+    assert np.array_equal(a.local_rot, b.local_rot) and np.array_equal(a.root_pos, b.root_pos)
+    j = joins[0]
+    assert np.allclose(a.local_rot[:j], off.local_rot[:j], atol=1e-6)           # the same take up to the join
+    assert not np.allclose(a.local_rot[j + 30:], off.local_rot[j + 30:], atol=1e-2)
+    for j in joins:
+        np.testing.assert_allclose(a.root_pos[j] - a.root_pos[j - 1], a.root_pos[j - 1] - a.root_pos[j - 2], atol=1e-9)
+        w0 = quat.log(quat.mul(a.local_rot[j - 1], quat.inv(a.local_rot[j - 2])))
+        w1 = quat.log(quat.mul(a.local_rot[j], quat.inv(a.local_rot[j - 1])))
+        np.testing.assert_allclose(w1, w0, atol=1e-6)
+    model.still_z = {}
+    assert "fresh_from_s" not in synth.generate("waltz", 12.0, seed=2, **kw)[0].info   # a style not calibrated to

@@ -425,6 +425,7 @@ def test_calibrate_writes_stage_radii_jitter_shares_steps_and_pins_the_runtime_r
     assert set(model.step_interval) == {"waltz", "salsa"} and all(0.3 < v < 2.0 for v in model.step_interval.values())
     m = synth.generate("salsa", 5.0, seed=1, model=model)[0]
     assert np.isfinite(m.root_pos).all() and "jitter_sigma" in m.info
+    assert set(model.still_z) <= {"waltz", "salsa"} and all(v == synth.STILL_Z for v in model.still_z.values())
     # seed clips re-chosen from the training windows: 8 per style, real frames of the data
     assert model.seeds.shape == (16,) + before.shape[1:] and not np.array_equal(model.seeds[:len(before)], before)
 

@@ -11,12 +11,15 @@ how the shown take starts), as that depends on the clip and the model together; 
 sampling.pin_strength (core/footlock.py), how much of a contact foot's own glide the foot lock
 takes out: of PIN_GRID, the one whose takes (PIN_SEEDS, random and driven by training dances'
 melody lines) are nearest the style's training dances in FID_k, among those that leave the feet
-sliding no more than the training dances' feet do, if it is at least 10 % nearer than the full pin. Validation dances are not read: they stay the
+sliding no more than the training dances' feet do, if it is at least 10 % nearer than the full pin;
+and sampling.still_z (core/synth.py), for the styles whose random takes, continued afresh where
+they stand still, come at least 10 % nearer the training dances in mean FID_k. Validation dances are not read: they stay the
 unit of the benchmarks, and the pin seeds are not the benchmarks' seeds.
 
     python training/calibrate.py [WEIGHTS] [--data-dir DIR] [--dry-run] [--seed-candidates 32]
                                  [--screen-seconds 30]      # about 27 minutes on the bundled weights
     python training/calibrate.py [WEIGHTS] --pin-only       # the pin strengths alone, about 2 minutes
+    python training/calibrate.py [WEIGHTS] --keep-moving-only    # still_z alone, about 3 minutes
 """
 import argparse
 import os
@@ -167,6 +170,39 @@ def pin_strengths(model, seqs, styles, grid=PIN_GRID, seeds=PIN_SEEDS, seconds=P
     return out
 
 
+KEEP_MOVING_GAIN = 0.9       # continued afresh only where it takes the mean FID_k to this share or less
+
+
+def keep_moving_levels(model, seqs, styles, seeds=PIN_SEEDS, seconds=PIN_S, log=print):
+    """{style: synth.STILL_Z} for the styles whose random takes (seeds, seconds), continued afresh
+    where they stand still, are nearer the style's training dances than without: the mean FID_k
+    over the seeds (a standing take is an outlier, which a median hides) at most KEEP_MOVING_GAIN
+    of the takes' as sampled."""
+    out = {}
+    fps, skel = model.fps, model.skel
+    saved = dict(model.still_z)
+    try:
+        for style in styles:
+            train = data_mod.dances(seqs, style, valid=False)
+            if not train or model.seed_clips(style) is None:
+                continue
+            ref = np.array([k for d in train for k in evaluate.kinetic_windows(evaluate.decode_fk(skel, d["features"])[0], fps)])
+            fid = {}
+            for on in (False, True):
+                model.still_z = dict(saved, **{style: synth.STILL_Z}) if on else {k: v for k, v in saved.items() if k != style}
+                fid[on] = [evaluate.frechet(np.array(evaluate.kinetic_windows(
+                    skeleton.fk(skel, m.local_rot, m.root_pos)[0][m.lead_in:], fps)), ref)
+                    for m in (synth.generate(style, seconds, seed=seed, model=model)[0] for seed in seeds)]
+            keep = float(np.mean(fid[True])) <= KEEP_MOVING_GAIN * float(np.mean(fid[False]))
+            if keep:
+                out[style] = synth.STILL_Z
+            log(f"  {style}: {'keeps moving' if keep else 'as sampled'}; mean FID_k as sampled "
+                f"{np.mean(fid[False]):.2f}, continued afresh {np.mean(fid[True]):.2f}")
+    finally:
+        model.still_z = saved
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("weights", nargs="?", default=wmod.DEFAULT_PATH)
@@ -174,17 +210,23 @@ def main(argv=None):
     ap.add_argument("--dry-run", action="store_true", help="print what it finds, do not rewrite the file")
     ap.add_argument("--seed-candidates", type=int, default=SEED_CANDIDATES)
     ap.add_argument("--screen-seconds", type=float, default=SCREEN_S)
-    ap.add_argument("--pin-only", action="store_true", help="calibrate the pin strengths alone, keeping the rest")
+    one = ap.add_mutually_exclusive_group()
+    one.add_argument("--pin-only", action="store_true", help="calibrate the pin strengths alone, keeping the rest")
+    one.add_argument("--keep-moving-only", action="store_true",
+                     help="calibrate which styles' still random takes go on afresh, keeping the rest")
     ap.add_argument("--pin-seconds", type=float, default=PIN_S)
     a = ap.parse_args(argv)
     tensors, meta = wmod.load(a.weights)
     skel, seqs, _ = data_mod.load_dataset(meta["fps"], a.data_dir, log=lambda *_: None)
-    if a.pin_only:
-        pins = _pins(tensors, meta, seqs, a.pin_seconds)
+    only = [(f, key) for on, f, key in ((a.pin_only, _pins, "pin_strength"), (a.keep_moving_only, _keep_moving, "still_z"))
+            if on]
+    if only:                                 # one part alone, the rest of the file kept
+        (part, key), = only
+        found = part(tensors, meta, seqs, a.pin_seconds)
         if not a.dry_run:
             wmod.save(a.weights, tensors, meta)
-            print(f"wrote sampling.pin_strength into {a.weights}")
-        return pins
+            print(f"wrote sampling.{key} into {a.weights}")
+        return found
     radii = stage_radii(skel, seqs, meta["styles"], meta["fps"])
     print("stage radius (m): " + ", ".join(f"{k} {v:.2f}" for k, v in radii.items()))
     shares = jitter_shares(skel, seqs, meta["styles"], meta["fps"])
@@ -198,9 +240,11 @@ def main(argv=None):
     print(f"seed clips: {len(seeds)}, per style the smoothest hand-offs of {a.seed_candidates}")
     tensors = dict(tensors, seeds=seeds, seed_styles=ids)
     _pins(tensors, meta, seqs, a.pin_seconds)
+    _keep_moving(tensors, meta, seqs, a.pin_seconds)
     if not a.dry_run:
         wmod.save(a.weights, tensors, meta)
-        print(f"wrote sampling.stage_radius, jitter_share, step_interval, pin_strength and the seed clips into {a.weights}")
+        print(f"wrote sampling.stage_radius, jitter_share, step_interval, pin_strength, still_z and the seed clips "
+              f"into {a.weights}")
     return radii, shares
 
 
@@ -211,6 +255,16 @@ def _pins(tensors, meta, seqs, seconds=PIN_S):
     pins = pin_strengths(model, seqs, meta["styles"], seconds=seconds)
     meta["sampling"] = dict(meta.get("sampling", {}), pin_strength=pins)
     return pins
+
+
+def _keep_moving(tensors, meta, seqs, seconds=PIN_S):
+    """The styles whose still random takes go on afresh (with the pins already in meta), put into
+    meta's sampling as their still level."""
+    model = model_mod.Model(loaded=(tensors, meta))
+    print("keep moving (random takes continued afresh where they stand still):")
+    levels = keep_moving_levels(model, seqs, meta["styles"], seconds=seconds)
+    meta["sampling"] = dict(meta.get("sampling", {}), still_z=levels)
+    return levels
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ class Settings:
     the beat while sampling.
     keep_on_stage: ease the slow wandering into the style's floor area (core.stage; False: free).
     dejitter: smooth the generated frames down to the style's 7-15 Hz share (core.dejitter).
+    keep_moving: a random take that stands still goes on as a fresh take (synth.still_start).
     """
     temperature: float = 1.0
     foot_lock: bool = True
@@ -44,6 +45,7 @@ class Settings:
     beat_sync: float = 0.0
     keep_on_stage: bool = True
     dejitter: bool = True
+    keep_moving: bool = True
 
     @classmethod
     def of(cls, settings=None, **overrides):

@@ -155,12 +155,90 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
         for i, k in enumerate(numbers):
             rng = np.random.default_rng([seed, k])
             X = _seeded_frames(model, style, T + lead, seed_motion, rng)
-            frames = sample_frames(model, style, X, None if target is None else [followed], [rng], st,
-                                   name=f"take {k + 1}", phases=None if phase is None else [phase])
+            joins = []
+            if target is None and st.keep_moving and style in model.still_z:
+                frames = _sample_moving(model, style, X, rng, st, lead, joins, f"take {k + 1}")
+            else:
+                frames = sample_frames(model, style, X, None if target is None else [followed], [rng], st,
+                                       name=f"take {k + 1}", phases=None if phase is None else [phase])
             for frac in frames:
                 yield (i + frac) / len(numbers)
-            out.append(_motion(model, style, seed, k, X[0], target, st, beats, steps, lead))
+            out.append(_motion(model, style, seed, k, X[0], target, st, beats, steps, lead, joins))
     return out
+
+
+STILL_WINDOW_S = 5.0      # a random take's melody level averaged over this long is its stillness
+STILL_Z = -1.2            # calibrate.py's level for the styles it helps: under the stillest 5 s of the
+#                           training dances of waltz (-1.15) and salsa (-0.91), over rumba's (-1.60)
+MAX_JOINS_PER_MIN = 4
+
+
+def melody_level(model, X):
+    """(T,) the melody joints' speeds summed (m/s) from normalised feature frames X (T, D)."""
+    sp = features.melody_speed_index(model.skel)
+    v = X[:, sp.ravel()].astype(np.float64) * model.std[sp.ravel()] + model.mean[sp.ravel()]
+    return np.linalg.norm(v.reshape((len(X),) + sp.shape), axis=-1).sum(axis=1)
+
+
+def still_start(model, style, X, after, z=None, level=None):
+    """X (T, D) normalised frames (or their melody_level) -> the first frame >= after at which the
+    take's melody level, averaged over the STILL_WINDOW_S before it, is z (default: the weights'
+    still_z of the style, else STILL_Z) style stds under the style's mean: where a random take has
+    stood still for half that window. None if it never does."""
+    st = model.melody_stats[style]
+    z = model.still_z.get(style, STILL_Z) if z is None else z
+    level = melody_level(model, X) if level is None else level
+    W = int(round(STILL_WINDOW_S * model.fps))
+    if len(level) < after + W:
+        return None
+    c = np.concatenate([[0.0], np.cumsum(level[after:])])
+    mean = (c[W:] - c[:-W]) / W                     # mean[e]: frames after + e .. after + e + W - 1
+    under = np.nonzero(mean < float(st["mean"]) + z * float(st["std"]))[0]
+    return None if len(under) == 0 else after + int(under[0]) + W // 2
+
+
+def _sample_moving(model, style, X, rng, st, lead, joins, name):
+    """sample_frames for a random take that goes on as a fresh take (another seed clip, its frames
+    from the end of its warm-up) where it stands still (still_start), from half way into the still
+    window: the features are root deltas, so its path continues from where the take is, and
+    _motion inertializes the pose at each join. Sampling stops at each join (checked every
+    PROGRESS_EVERY frames), so a take with joins costs a warm-up and at most 2.5 s more per join.
+    Measured: the network's state restarted on the take's own still frames does not get it going
+    (docs/experiments.md). Fills X (1, T, D); joins gets the join frames. Yields fractions."""
+    T = X.shape[1]
+    S, W = model.seed_frames, int(round(STILL_WINDOW_S * model.fps))
+    fresh = fresh_lead(model)
+    after = max(lead, S) + S
+    most = max(1, int(MAX_JOINS_PER_MIN * T / model.fps / 60.0))
+    level = np.zeros(T)
+    base, skip, buf = 0, 0, X        # buf's frames from `skip` on are X's from `base` on
+    shown = 0.0
+    while True:
+        join, done = None, skip
+        frames = sample_frames(model, style, buf, None, [rng], st, name=name)
+        for frac in frames:
+            n = int(round(frac * buf.shape[1])) + 1          # buf's frames filled, frame t included
+            shown = max(shown, (base + n - skip) / T)
+            yield shown
+            if len(joins) < most and n > done:
+                X[:, base + done - skip:base + n - skip] = buf[:, done:n]
+                level[base + done - skip:base + n - skip] = melody_level(model, buf[0, done:n])
+                done = n
+                join = still_start(model, style, None, after, level=level[:base + n - skip])
+                if join is not None and join <= T - S:
+                    frames.close()
+                    break
+                join = None
+        if join is None:                 # sampled to the end: the last frames checked too
+            X[:, base + done - skip:] = buf[:, done:]
+            level[base + done - skip:] = melody_level(model, buf[0, done:])
+            join = still_start(model, style, None, after, level=level) if len(joins) < most else None
+            if join is None or join > T - S:
+                return
+        joins.append(join)
+        base, skip = join, fresh
+        buf = _seeded_frames(model, style, fresh + T - join, None, rng)
+        after = join + W
 
 
 def fresh_lead(model):
@@ -186,7 +264,7 @@ def _seeded_frames(model, style, T, seed_motion, rng):
     return X
 
 
-def _motion(model, style, seed, k, X, target, st, beats=None, steps=None, lead=0):
+def _motion(model, style, seed, k, X, target, st, beats=None, steps=None, lead=0, joins=()):
     """Normalised frames (T, D) of take k -> Motion (decoded, jitter-filtered, seam inertialized, re-timed onto
     the beats (steps: a melody-driven take's, chosen before sampling), its first `lead` frames cut
     and its start put over the origin, kept on its style's stage (core.stage), feet locked,
@@ -203,6 +281,10 @@ def _motion(model, style, seed, k, X, target, st, beats=None, steps=None, lead=0
         rot, root, info["jitter_sigma"] = dejitter.dejitter(model.skel, rot, root, model.fps, model.seed_frames,
                                                             model.jitter_share[style])
     rot, root = seam.inertialize(rot, root, model.seed_frames, model.fps)     # no pop at the seed's end
+    for at in joins:                                                           # nor where it went on afresh
+        rot, root = seam.inertialize(rot, root, at, model.fps)
+    if joins:
+        info["fresh_from_s"] = [(at - lead) / model.fps for at in joins]
     beats = beats_mod.as_beats(beats)
     if _syncing(beats, st):
         # re-timed onto the beats: a melody-driven take (steps) only nudged, a random one by up to half a step

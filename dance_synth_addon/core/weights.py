@@ -73,13 +73,17 @@ def expected_shapes(cfg, D, n_styles):
 # (training/calibrate.py); absent = no bound, no filter. {"step_interval": {style: s}}, the style's
 # median motion-beat interval, which picks the music's count for the beat-phase input;
 # {"pin_strength": {style: 0..1}}, how much of a contact foot's own glide the foot lock takes out
-# (core/footlock.py; absent = 1, fully pinned)
+# (core/footlock.py; absent = 1, fully pinned); {"still_z": {style: z}}, the 5 s melody level, in
+# style stds from its mean, under which a random take counts as standing still and goes on afresh
+# (core/synth.py keep_moving; absent = never)
 STAGE_RADIUS_RANGE = (0.1, 100.0)
 JITTER_SHARE_RANGE = (0.0, 1.0)         # a share of the power
 STEP_INTERVAL_RANGE = (0.1, 5.0)        # s between a style's motion beats (the beat-phase input's count)
 PIN_STRENGTH_RANGE = (0.0, 1.0)
+STILL_Z_RANGE = (-10.0, 0.0)
 SAMPLING_MAPS = (("stage_radius", STAGE_RADIUS_RANGE, "metres"), ("jitter_share", JITTER_SHARE_RANGE, "shares"),
-                 ("step_interval", STEP_INTERVAL_RANGE, "seconds"), ("pin_strength", PIN_STRENGTH_RANGE, "strengths"))
+                 ("step_interval", STEP_INTERVAL_RANGE, "seconds"), ("pin_strength", PIN_STRENGTH_RANGE, "strengths"),
+                 ("still_z", STILL_Z_RANGE, "levels"))
 
 
 def _int_in(v, lo, hi):
