@@ -184,3 +184,35 @@ def test_per_style_tables_have_as_many_cells_as_headers():
     for t in tables:
         cells = [ln.count("|") for ln in t]
         assert len(t) == 2 + 3 and len(set(cells)) == 1, t      # header, rule, 2 modes + tango
+
+
+def test_the_style_classifier_trains_on_one_torch_thread_and_is_the_same_twice():
+    """Two torch threads split sums by how busy the machine is, so the benchmark's classifier
+    trains on one (one_thread restores the caller's count); trained twice it is the same net."""
+    import torch
+    skel = Skeleton.default()
+    rng = np.random.default_rng(0)
+    from dance_synth_addon.core import features, quat
+    seqs = []
+    for i, style in enumerate(("waltz", "salsa") * 2):
+        T = 200
+        rot = quat.exp(np.cumsum(rng.normal(0, 0.03 * (1 + i % 2), (T, len(skel.names), 3)), axis=0))
+        root = np.column_stack([np.zeros(T), np.full(T, 0.9), np.arange(T) / 100])
+        seqs.append({"style": style, "features": features.encode(skel, rot, root, 30.0).astype(np.float32)})
+    cfg = E.EvalConfig(styles=("waltz", "salsa"), clf_window=60, clf_epochs=1, clf_batches=3)
+    before = torch.get_num_threads()
+    seen = []
+    orig = E._train_classifier
+
+    def spy(*a):
+        seen.append(torch.get_num_threads())
+        return orig(*a)
+    E._train_classifier = spy
+    try:
+        a, _ = E.train_classifier(seqs, [], ["waltz", "salsa"], cfg, skel, log=lambda *_: None)
+        b, _ = E.train_classifier(seqs, [], ["waltz", "salsa"], cfg, skel, log=lambda *_: None)
+    finally:
+        E._train_classifier = orig
+    assert seen == [1, 1] and torch.get_num_threads() == before
+    for p, q in zip(a.net.parameters(), b.net.parameters()):
+        assert torch.equal(p, q)

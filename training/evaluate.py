@@ -25,6 +25,7 @@ Metrics (all on world joint positions of the dance skeleton, at the model rate, 
 benchmarks/quality.py runs this and writes benchmarks/RESULTS.md with plots.
 """
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -268,6 +269,19 @@ def classifier_input(feats, skel):
     return feats[:, idx]
 
 
+@contextlib.contextmanager
+def one_thread():
+    """torch on one thread for the block: with two, its sums split by how busy the machine is
+    (the classifier trained beside another job came out another classifier: epoch-2 loss 0.155
+    against 0.154, the pooled tables' salsa FID 22.5 against 44.9 on the same takes)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 class Classifier:
     def __init__(self, net, mean, std):
         self.net, self.mean, self.std = net, mean, std
@@ -275,20 +289,26 @@ class Classifier:
     def embed(self, clips):
         """[(T, d) classifier inputs] -> (N, 64) embeddings."""
         self.net.eval()
-        with torch.no_grad():
+        with torch.no_grad(), one_thread():
             return np.concatenate([self.net.embed(torch.from_numpy(((c - self.mean) / self.std)[None].astype(np.float32))).numpy()
                                    for c in clips])
 
     def predict(self, clips):
         self.net.eval()
-        with torch.no_grad():
+        with torch.no_grad(), one_thread():
             return np.array([int(self.net(torch.from_numpy(((c - self.mean) / self.std)[None].astype(np.float32))).argmax())
                              for c in clips])
 
 
 def train_classifier(train_seqs, val_windows, styles, cfg, skel, log=print):
     """Style classifier on random windows of the training split (class-balanced); returns the
-    Classifier and its accuracy on the validation windows [(style, input)]."""
+    Classifier and its accuracy on the validation windows [(style, input)]. One torch thread, so
+    it is the same classifier however busy the machine is (one_thread)."""
+    with one_thread():
+        return _train_classifier(train_seqs, val_windows, styles, cfg, skel, log)
+
+
+def _train_classifier(train_seqs, val_windows, styles, cfg, skel, log):
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
     by_style = {s: [classifier_input(d["features"], skel) for d in train_seqs
