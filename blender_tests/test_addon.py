@@ -196,3 +196,18 @@ def test_cli_melody_csv_and_continue_extends_the_range(addon, tmp_path):
     end = sc.frame_end
     assert bpy.ops.dance_synth.continue_take() == {"FINISHED"}
     assert sc.frame_end > end
+
+
+def test_keep_moving_reaches_the_sampling(addon):
+    """The panel's Keep Moving (shown for random dance) is the sampling's keep_moving."""
+    from dance_synth_addon import dance_scene, ops
+    s = bpy.context.scene.dance_synth
+    before = s.source, s.keep_moving
+    try:
+        s.source = "NONE"
+        for on in (False, True):
+            s.keep_moving = on
+            p = ops._params(s)
+            assert p.keep_moving is on and dance_scene.settings_of(bpy.context.scene, p).keep_moving is on
+    finally:
+        s.source, s.keep_moving = before

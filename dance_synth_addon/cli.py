@@ -87,6 +87,7 @@ def run(argv, log=print):
                                        temperature=args.temperature, control_gain=args.melody_follow,
                                        seconds=args.seconds or 0.0,
                                        foot_lock=not args.no_foot_lock, keep_on_stage=not args.free_travel,
+                                       keep_moving=not args.as_sampled,
                                        use_melody=use_melody,
                                        melody_source=melody_source_of_args(args), beat_sync=beat_sync_of_args(args))
         if args.melody and args.tempo:

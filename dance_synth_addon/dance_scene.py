@@ -152,6 +152,7 @@ class GenerateParams:
     seconds: float = 0.0          # 0: the scene's frame range
     foot_lock: bool = True
     keep_on_stage: bool = True    # False: free travel (core.stage)
+    keep_moving: bool = True      # False: a still random take stays as sampled (core.synth.still_start)
     use_melody: bool = True       # False: random dance
     beat_sync: float = 0.0        # 0..1: re-time onto the scene's beats (beats_for)
     melody_source: str = None     # "music" (audio/MIDI: mapped by rank), "curve" (drawn: linearly);
@@ -164,7 +165,7 @@ def settings_of(scene, p):
     """GenerateParams -> synth.Settings (how the takes are sampled)."""
     return synth.Settings.of(temperature=p.temperature, foot_lock=p.foot_lock, control_gain=p.control_gain,
                              melody_source=p.melody_source or melody_source_of(scene.dance_synth),
-                             beat_sync=p.beat_sync, keep_on_stage=p.keep_on_stage)
+                             beat_sync=p.beat_sync, keep_on_stage=p.keep_on_stage, keep_moving=p.keep_moving)
 
 
 def melody_source_of(settings):

@@ -19,7 +19,7 @@ def _params(s, use_melody=None):
     return dance_scene.GenerateParams(style=s.style, seed=s.seed, takes=s.takes, take=s.only_take or None,
                                       temperature=s.temperature,
                                       control_gain=s.melody_follow, seconds=s.seconds, foot_lock=s.foot_lock,
-                                      keep_on_stage=s.keep_on_stage,
+                                      keep_on_stage=s.keep_on_stage, keep_moving=s.keep_moving,
                                       use_melody=(s.source != "NONE") if use_melody is None else use_melody,
                                       beat_sync=s.beat_sync if s.source != "NONE" else 0.0,
                                       melody_source=dance_scene.melody_source_of(s))

@@ -78,6 +78,8 @@ class DANCE_SYNTH_PT_dance(_DancePanel, bpy.types.Panel):
         col.prop(s, "seconds")
         col.prop(s, "foot_lock")
         col.prop(s, "keep_on_stage")
+        if s.source == "NONE":
+            col.prop(s, "keep_moving")
         col.prop(s, "beat_sync")
         if s.beat_sync > 0 and s.source == "DRAWN" and not s.beats_json:
             col.prop(s, "preset_tempo", text="Tempo (BPM)")

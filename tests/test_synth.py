@@ -695,3 +695,19 @@ def test_a_still_random_take_goes_on_afresh_with_pose_and_velocity_continuous():
         np.testing.assert_allclose(w1, w0, atol=1e-6)
     model.still_z = {}
     assert "fresh_from_s" not in synth.generate("waltz", 12.0, seed=2, **kw)[0].info   # a style not calibrated to
+
+
+def test_cli_reports_where_a_random_take_went_on_afresh_and_as_sampled_keeps_it(tmp_path):
+    """The bundled weights with the still level at the style's mean (any window slower than the
+    mean is still): the CLI writes the join times; --as-sampled makes none."""
+    from dance_synth_addon.core import cli
+    t, meta = weights.load(weights.DEFAULT_PATH)
+    meta["sampling"]["still_z"] = {"waltz": 0.0}
+    w = str(tmp_path / "w.npz")
+    weights.save(w, t, meta)
+    for extra, joined in (([], True), (["--as-sampled"], False)):
+        out, js = tmp_path / "t.bvh", tmp_path / "s.json"
+        assert cli.main(["generate", "--style", "waltz", "--seconds", "12", "--seed", "2", "--weights", w,
+                         "--out", str(out), "--json", str(js)] + extra) == 0
+        fresh = json.loads(js.read_text())["takes"][0]["fresh_from_s"]
+        assert bool(fresh) == joined and all(0 < x < 12 for x in fresh)
