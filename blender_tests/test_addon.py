@@ -211,3 +211,19 @@ def test_keep_moving_reaches_the_sampling(addon):
             assert p.keep_moving is on and dance_scene.settings_of(bpy.context.scene, p).keep_moving is on
     finally:
         s.source, s.keep_moving = before
+
+
+def test_a_take_that_went_on_afresh_says_when(addon):
+    """Generate's report names where a still random take went on afresh (from the take's info)."""
+    from dance_synth_addon import bake, dance_scene
+    from dance_synth_addon.core import synth
+    model = synth.load_model()
+    model.still_z["waltz"] = 0.0                       # any window slower than the mean is still
+    m = synth.generate("waltz", 12.0, seed=0, model=model)[0]
+    times = m.info.get("fresh_from_s")
+    assert times
+    arm = bake.create_armature(bpy.context, m.skeleton, name="FreshTest", with_mesh=False)
+    action = bake.bake_motion(bpy.context, arm, m)
+    assert dance_scene.fresh_starts([action]) == f"{action.name} at " + ", ".join(f"{t:.1f} s" for t in times)
+    plain = bake.bake_motion(bpy.context, arm, synth.generate("waltz", 4.0, seed=0, keep_moving=False)[0])
+    assert dance_scene.fresh_starts([plain]) == ""

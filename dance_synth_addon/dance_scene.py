@@ -161,6 +161,17 @@ class GenerateParams:
     take: int = None              # one take number (1-based) of the batch alone; None: takes 1..takes
 
 
+def fresh_starts(actions):
+    """'take_name at 16.8 s, ...' for the takes that stood still and went on afresh (their info's
+    fresh_from_s, core.synth), or ''."""
+    out = []
+    for a in actions:
+        times = json.loads(a[bake.ACTION_KEY]).get("fresh_from_s", [])
+        if times:
+            out.append(f"{a.name} at " + ", ".join(f"{t:.1f} s" for t in times))
+    return "; ".join(out)
+
+
 def settings_of(scene, p):
     """GenerateParams -> synth.Settings (how the takes are sampled)."""
     return synth.Settings.of(temperature=p.temperature, foot_lock=p.foot_lock, control_gain=p.control_gain,

@@ -189,8 +189,10 @@ class DANCE_SYNTH_OT_generate(bpy.types.Operator):
         s = _settings(context)
         s.armature = arm
         s.take = actions[0].name
+        fresh = dance_scene.fresh_starts(actions)
         self.report({"INFO"}, f"Generated {len(actions)} take(s) on {arm.name}: {', '.join(a.name for a in actions)}"
-                    + (f"; {self.note}" if getattr(self, "note", None) else ""))
+                    + (f"; {self.note}" if getattr(self, "note", None) else "")
+                    + (f"; stood still, went on afresh: {fresh}" if fresh else ""))
 
     def execute(self, context):  # synchronous (background mode, scripts)
         try:
