@@ -668,8 +668,8 @@ def test_still_start_is_half_way_into_the_first_still_window(tiny_model):
     assert synth.still_start(tiny_model, "waltz", X, 600, z=-1.2) is None
     assert synth.still_start(tiny_model, "waltz", X, 0, z=-3.0) is None
     assert synth.still_start(tiny_model, "waltz", X[:100], 0, z=-1.2) is None     # shorter than a window
-    assert synth.melody_level(tiny_model, X[:0]).shape == (0,)
-    np.testing.assert_allclose(synth.melody_level(tiny_model, X), lv, rtol=1e-5)
+    assert control.melody_level(tiny_model, X[:0]).shape == (0,)
+    np.testing.assert_allclose(control.melody_level(tiny_model, X), lv, rtol=1e-5)
 
 
 def test_a_still_random_take_goes_on_afresh_with_pose_and_velocity_continuous():

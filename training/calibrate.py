@@ -218,10 +218,8 @@ def main(argv=None):
     a = ap.parse_args(argv)
     tensors, meta = wmod.load(a.weights)
     skel, seqs, _ = data_mod.load_dataset(meta["fps"], a.data_dir, log=lambda *_: None)
-    only = [(f, key) for on, f, key in ((a.pin_only, _pins, "pin_strength"), (a.keep_moving_only, _keep_moving, "still_z"))
-            if on]
-    if only:                                 # one part alone, the rest of the file kept
-        (part, key), = only
+    if a.pin_only or a.keep_moving_only:     # one part alone, the rest of the file kept
+        part, key = (_pins, "pin_strength") if a.pin_only else (_keep_moving, "still_z")
         found = part(tensors, meta, seqs, a.pin_seconds)
         if not a.dry_run:
             wmod.save(a.weights, tensors, meta)

@@ -36,8 +36,19 @@ def _melody_speed(loop, frame):
     v = frame[:, cols] * std
     v += mean
     v *= v
-    return np.add.reduce(np.sqrt(np.add.reduce(v.reshape(len(v), -1, 3), axis=-1)), axis=-1)   # norms
+    return np.add.reduce(np.sqrt(np.add.reduce(v.reshape(len(v), len(std) // 3, 3), axis=-1)), axis=-1)   # norms
     # summed; the ufunc's reduce directly, without ndarray.sum's Python wrapper (2 us a call)
+
+
+class _Window:
+    def __init__(self, model):
+        self.sp_window = _speed_index(model)[3]
+
+
+def melody_level(model, frames):
+    """(K,) the take's own melody level per frame (the melody joints' speeds summed, m/s, as the
+    loops read it) from normalised feature frames (K, D); synth.still_start reads it too."""
+    return _melody_speed(_Window(model), frames)
 
 
 GUARD_FLOOR_STD = 1.0     # random mode: the level under which sampling widens, in style stds below the mean

@@ -6,7 +6,7 @@ one model with the control switched on or off. Output: one Motion per take.
 import numpy as np
 
 from . import beats as beats_mod, beatsync, blas, dejitter, features, footlock, melody as melody_mod, seam, skeleton, stage
-from .control import CONTROL_GAIN
+from .control import CONTROL_GAIN, melody_level
 from .errors import Cancelled, InputError, WeightsError
 from .model import Model, Motion, load_model, seed_from_motion
 from .sampling import Settings, check_finite, sample_frames
@@ -173,18 +173,11 @@ STILL_Z = -1.2            # calibrate.py's level for the styles it helps: under 
 MAX_JOINS_PER_MIN = 4
 
 
-def melody_level(model, X):
-    """(T,) the melody joints' speeds summed (m/s) from normalised feature frames X (T, D)."""
-    sp = features.melody_speed_index(model.skel)
-    v = X[:, sp.ravel()].astype(np.float64) * model.std[sp.ravel()] + model.mean[sp.ravel()]
-    return np.linalg.norm(v.reshape((len(X),) + sp.shape), axis=-1).sum(axis=1)
-
-
 def still_start(model, style, X, after, z=None, level=None):
-    """X (T, D) normalised frames (or their melody_level) -> the first frame >= after at which the
-    take's melody level, averaged over the STILL_WINDOW_S before it, is z (default: the weights'
-    still_z of the style, else STILL_Z) style stds under the style's mean: where a random take has
-    stood still for half that window. None if it never does."""
+    """X (T, D) normalised frames (or their control.melody_level) -> the first frame >= after at
+    which the take's melody level, averaged over the STILL_WINDOW_S before it, is z (default: the
+    weights' still_z of the style, else STILL_Z) style stds under the style's mean: where a random
+    take has stood still for half that window. None if it never does."""
     st = model.melody_stats[style]
     z = model.still_z.get(style, STILL_Z) if z is None else z
     level = melody_level(model, X) if level is None else level
