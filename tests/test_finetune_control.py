@@ -78,32 +78,3 @@ def test_finetune_with_the_kinetic_term_logs_it_finite(tiny_weights_path, tmp_pa
     r = rows(run)
     assert len(r) == 4 and all(np.isfinite(x["kinetic"]) and x["kinetic"] >= 0 for x in r)
     assert all(x["melody"] == 0.0 for x in r if x["random"]) and all(x["torch_numpy_gap"] < 1e-3 for x in r)
-
-
-def test_kinetic_term_scores_long_takes_chunk_by_chunk(tiny_weights_path):
-    """A take longer than the reference windows is scored as the mean over its chunks, so a take
-    that calms down after its first chunk cannot hide behind its lively start."""
-    import torch
-    from training import finetune_control as FT
-    from dance_synth_addon.core import synth
-    rt = synth.Model(tiny_weights_path)
-    rng = np.random.default_rng(0)
-    Dc, chunk = rt.D - 2, 40
-    take = torch.from_numpy(rng.normal(size=(2, 3 * chunk + 7, Dc)).astype(np.float32))
-    ref = torch.zeros(3 * len(rt.skel.names))
-    _, whole = FT.kinetic_loss(rt, take, ref, chunk=chunk)
-    parts = [FT.kinetic_loss(rt, take[b:b + 1, c * chunk:(c + 1) * chunk], ref, chunk=chunk)[1]
-             for b in range(2) for c in range(3)]           # the 7 frames past the last chunk are left out
-    assert torch.allclose(whole, torch.stack(parts).mean(0), atol=1e-5)
-
-
-def test_random_own_takes_run_longer_than_the_dances(tiny_weights_path, tmp_path):
-    """--random-window: random own takes of that many frames (seeded anywhere in a dance), re-derived
-    in torch as exactly as the melody takes."""
-    from training import finetune_control as FT
-    run = str(tmp_path / "long")
-    FT.main(["--run-dir", run, "--weights", tiny_weights_path, "--limit-seqs", "14", "--own-batch", "2",
-             "--eval-every", "100", "--max-iterations", "2", "--kinetic-weight", "1", "--random-share", "1",
-             "--random-window", "700"])
-    r = rows(run)
-    assert len(r) == 2 and all(x["random"] and x["own_frames"] == 700 and x["torch_numpy_gap"] < 1e-3 and np.isfinite(x["kinetic"]) for x in r)

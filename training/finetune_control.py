@@ -60,21 +60,20 @@ RECIPE_INTEGRAL = 0.0    # ... (synthesis has run gain 8 with the integral since
 
 
 def own_takes(rt, seqs, wins, style, seed, stretch=(1.0, 1.6), gain=RECIPE_GAIN, integral=RECIPE_INTEGRAL,
-              random=False, frames=WINDOW):
-    """Free-running takes of `frames` from the windows' seed frames, requesting each window's melody line
-    with its swing about the style's mean stretched by a random factor in `stretch` (8 s of a dance spans
-    less of the style's range than a drawn curve, which fit_to_style maps onto its 5th..95th percentiles);
-    random: control off (random dance, EnergyGuard), requests None (the window needs only its seed).
+              random=False):
+    """Free-running takes from the windows' seed frames, requesting each window's melody line with its
+    swing about the style's mean stretched by a random factor in `stretch` (8 s of a dance spans less
+    of the style's range than a drawn curve, which fit_to_style maps onto its 5th..95th percentiles);
+    random: control off (random dance, EnergyGuard), requests None.
     -> own frames X (B, L, D), control inputs C (B, L, K), draws E (B, L, Dc), requests (B, L)."""
-    B, L, S, D = len(wins), frames, rt.seed_frames, rt.D
+    B, L, S, D = len(wins), WINDOW, rt.seed_frames, rt.D
     X = np.zeros((B, L, D), np.float32)
     req = np.zeros((B, L))
     rng = np.random.default_rng(seed)
     mean = float(rt.melody_stats[style]["mean"])
     for b, (i, s) in enumerate(wins):
         X[b, :S] = seqs[i]["x"][s:s + S]
-        if not random:
-            req[b] = np.maximum(mean + (seqs[i]["melody"][s:s + L] - mean) * rng.uniform(*stretch), 0.0)
+        req[b] = np.maximum(mean + (seqs[i]["melody"][s:s + L] - mean) * rng.uniform(*stretch), 0.0)
     req[:, :S] = np.asarray([seqs[i]["melody"][s:s + S] for i, s in wins])   # the seed frames' own level
     rec = sampling.Record(B, L, rt.net.cond_dim, D - 2)
     st = sampling.Settings(control_gain=gain, control_integral=integral)
@@ -155,19 +154,14 @@ def kinetic_reference(skel, fps, seqs, styles, frames):
     return out
 
 
-def kinetic_loss(rt, sample, ref, profile=False, chunk=WINDOW - 30):
+def kinetic_loss(rt, sample, ref, profile=False):
     """sample: own takes' free frames from own_sample (normalised) -> (loss, per-feature log ratio (3J,)):
     the squared log ratio of the batch's mean log kinetic features to the style's training dances'
     (kinetic_reference), averaged over joints and kinds, so each joint moves with its style's energy
-    and acceleration. Takes longer than `chunk` (the reference windows' length) are scored chunk by
-    chunk, so a take that calms down after 10 s is not hidden by its lively start. profile: each
-    kind's mean log ratio over joints is left out (melody-driven takes, whose overall level is the
-    request's, keep only how it is shared among the joints)."""
+    and acceleration. profile: each kind's mean log ratio over joints is left out (melody-driven
+    takes, whose overall level is the request's, keep only how it is shared among the joints)."""
     Dc = rt.D - 2
     x = sample * torch.from_numpy(rt.std[:Dc]) + torch.from_numpy(rt.mean[:Dc])
-    n = max(1, x.shape[1] // chunk)
-    if n > 1:
-        x = x[:, :n * chunk].reshape(x.shape[0] * n, chunk, Dc)
     diff = log_kinetic(rt.skel, x.double(), rt.fps).float().mean(0) - ref
     if profile:
         k = diff.view(3, -1)
@@ -223,9 +217,6 @@ def main(argv=None):
                          "style's training dances; 0: off, the shipped recipe)")
     ap.add_argument("--random-share", type=float, default=0.0,
                     help="share of iterations whose own takes are random dances (kinetic term only)")
-    ap.add_argument("--random-window", type=int, default=WINDOW,
-                    help="frames of those random own takes (their seed frames included); longer than the "
-                         "dances is fine, they need only a seed; scored in chunks of the melody takes' free frames")
     ap.add_argument("--styles", default="", help="comma-separated: data and own takes of these styles only")
     ap.add_argument("--style-columns-only", action="store_true",
                     help="train only --styles' control-conv columns (the other styles stay unchanged)")
@@ -280,8 +271,7 @@ def main(argv=None):
         m2["training"]["finetune_control"] = {
             "iterations": it, "wall_minutes": wall0 / 60.0, "level_sigma_s": LEVEL_SIGMA_S, "window": WINDOW,
             **{k: run_args.get(k, 0.0) for k in ("melody_weight", "lr", "own_batch", "control_gain", "control_integral",
-                                                 "kinetic_weight", "random_share", "styles", "style_columns_only",
-                                                 "random_window")},
+                                                 "kinetic_weight", "random_share", "styles", "style_columns_only")},
             "kinetic_sigma": KINETIC_SIGMA,
             "history_tail": hist[-5:]}
         if "finetune_control" in meta.get("training", {}):      # started from fine-tuned weights
@@ -301,8 +291,6 @@ def main(argv=None):
     # own-take windows per style: (sequence index, start), half-overlapping, training split only
     cands = {st: [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == st
                   for s in range(0, len(d["x"]) - WINDOW, WINDOW // 2)] for st in cfg.styles}
-    seeds_at = {st: [(i, s) for i, d in enumerate(seqs) if not d["valid"] and d["style"] == st    # random takes'
-                     for s in range(0, len(d["x"]) - cfg.seed_frames, WINDOW // 2)] for st in cfg.styles}
     styles = [st for st in cfg.styles if cands[st] and (not only or st in only)]
     kin_ref = kinetic_reference(Skeleton.from_dict(meta["skeleton"]), float(meta["fps"]), seqs, styles,
                                 WINDOW - cfg.seed_frames) \
@@ -336,14 +324,10 @@ def main(argv=None):
         ow = [cand[j] for j in rng.choice(len(cand), min(a.own_batch, len(cand)), replace=False)]
         rt = runtime_model(model, base_tensors, meta)
         random = bool(rng.random() < a.random_share)
-        if random and a.random_window != WINDOW:
-            cand = seeds_at[style]
-            ow = [cand[j] for j in rng.choice(len(cand), min(a.own_batch, len(cand)), replace=False)]
         t0 = time.time()
         with torch.no_grad():
             X, C, E, req = own_takes(rt, seqs, ow, style, int(rng.integers(1 << 30)), gain=a.control_gain,
-                                     integral=a.control_integral, random=random,
-                                     frames=a.random_window if random else WINDOW)
+                                     integral=a.control_integral, random=random)
         t_own = time.time() - t0
         out = own_outputs(model, X, C)
         sample = own_sample(rt, out, E)
@@ -355,7 +339,7 @@ def main(argv=None):
         loss = l_data + a.melody_weight * l_mel
         kin = {}
         if a.kinetic_weight:
-            l_kin, diff = kinetic_loss(rt, sample, kin_ref[style], profile=not random, chunk=WINDOW - cfg.seed_frames)
+            l_kin, diff = kinetic_loss(rt, sample, kin_ref[style], profile=not random)
             loss = loss + a.kinetic_weight * l_kin
             J = len(rt.skel.names)
             kin = {"kinetic": float(l_kin.detach()), "hips_acc_ratio": float(diff[2 * J].exp()),
@@ -369,7 +353,7 @@ def main(argv=None):
         it += 1
         row = {"iteration": it, "nll": parts["nll"], "bce": parts["bce"], "melody": float(l_mel.detach()),
                "level_ratio": ratio, "style": style, "random": random, **kin, "torch_numpy_gap": gap,
-               "own_take_s": t_own, "own_frames": int(X.shape[1]), "minutes": (wall0 + time.time() - t_start) / 60.0}
+               "own_take_s": t_own, "minutes": (wall0 + time.time() - t_start) / 60.0}
         if it % a.eval_every == 0:
             model.eval()
             row["val_nll"] = train_mod.evaluate(model, seqs, cfg, rng)
