@@ -7,7 +7,7 @@ and the supporting foot's slide (the lower foot's ball, at any height: the skati
 a foot held just over its threshold) as ratios to the validation dances', the seam (fastest joint
 in the first 1.5 s over the take's 99th percentile), frames with a foot more than 1 cm below the
 floor, still windows (5 s windows whose horizontal kinetic energy, summed over the joints, is
-under a quarter of the style's training windows' mean: a take standing or swaying in place), and travel (farthest from the start within 30 s) beside the validation dances' and the range
+under a quarter of the style's training windows' mean: a take standing or swaying in place), the energy (the same sum) in a take's first and last 10 s over the training windows' mean (a take that fades), and travel (farthest from the start within 30 s) beside the validation dances' and the range
 of all the style's real dances (training ones too: one or two validation dances are not a range;
 modern and salsa dances are 4-21 s long, so theirs is a lower bound for 30 s), and jitter (the
 share of joint-velocity power at 7-15 Hz, core.dejitter) as a ratio to the validation dances', and
@@ -39,6 +39,7 @@ SEAM_S = 1.5
 BELOW_M = 0.01
 SNAP_DEG = 45.0          # a bone turning this far between two frames (30 fps) is a snap on screen
 STILL_SHARE = 0.25       # a 5 s window under this share of its style's mean horizontal kinetic energy is still
+EDGE_S = 10.0            # a take's energy in its first and its last this many seconds (does it fade?)
 
 
 SEEDS = 8                # 4 hid seams of 2.7-6.7x that 8 show
@@ -79,6 +80,14 @@ def still_share(windows, ref_mean, J):
     is under STILL_SHARE of ref_mean (the style's training windows' mean of that sum)."""
     w = np.asarray(windows)
     return float(np.mean(w[:, :J].sum(1) < STILL_SHARE * ref_mean)) if len(w) else float("nan")
+
+
+def energy_at_ends(windows, ref_mean, J, seconds=EDGE_S):
+    """(first, last): the horizontal kinetic energy summed over the J joints of the kinetic windows
+    (N, 3J) within a take's first and last `seconds`, over ref_mean (the style's training windows')."""
+    w = np.asarray(windows)[:, :J].sum(1)
+    n = max(1, int((seconds - E.KINETIC_WINDOW_S) / E.KINETIC_HOP_S + 1e-6) + 1)
+    return float(w[:n].mean() / ref_mean), float(w[-n:].mean() / ref_mean)
 
 
 def held_out_real(train_windows, unit, n_windows, draws=HELD_OUT_DRAWS, seed=0):
@@ -160,7 +169,8 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
                                  "travel": travel(pos, fps),
                                  "jitter": dejitter.jitter_share(pos[m.lead_in:], fps) / real_jitter,
                                  "snaps": snaps(skel, pos[m.lead_in:]),
-                                 "still": still_share(k, ref_kh, J)})
+                                 "still": still_share(k, ref_kh, J),
+                                 "ends": energy_at_ends(k, ref_kh, J)})
             res[mode] = per_seed
         rows.append((style, res))
         log(f"{style} done")
@@ -199,11 +209,12 @@ def table(rows):
             "| travel in 30 s, m (validation; all real) |", "|---|---|---|---|---|---|---|---|"]
     defects = ["| style | mode | seam (x p99; median / max) | foot > 1 cm below floor "
                f"| frames with a bone turning > {SNAP_DEG:g} deg, per 1,000 (largest turn; real) "
-               "| still 5 s windows (%; validation, training dances) |", "|---|---|---|---|---|---|"]
+               "| still 5 s windows (%; validation, training dances) "
+               f"| energy in the first / last {EDGE_S:g} s (x training dances) |", "|---|---|---|---|---|---|---|"]
     for style, res in rows:
         if res is None:
             real.append(f"| {style} | - | no validation dances | | | | | |")
-            defects.append(f"| {style} | - | no validation dances | | | |")
+            defects.append(f"| {style} | - | no validation dances | | | | |")
             continue
         for mode in ("random", "music"):
             r = res[mode]
@@ -220,7 +231,8 @@ def table(rows):
                            f"{np.mean([x['snaps'][0] for x in r]):.1f} ({max(x['snaps'][1] for x in r):.0f} deg; real "
                            f"{res['real_snaps'][0]:.1f}, {res['real_snaps'][1]:.0f} deg) | "
                            f"{ms([100 * x['still'] for x in r], '{:.0f}')} ({100 * res['real_still']:.0f}, "
-                           f"{100 * res['train_still']:.0f}) |")
+                           f"{100 * res['train_still']:.0f}) | "
+                           f"{ms([x['ends'][0] for x in r])} / {ms([x['ends'][1] for x in r])} |")
     return real + ["", "Defects:", ""] + defects
 
 if __name__ == "__main__":

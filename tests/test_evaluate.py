@@ -165,10 +165,24 @@ def test_still_share_counts_windows_under_a_quarter_of_the_mean_horizontal_energ
     assert np.isnan(qs.still_share(np.zeros((0, 3 * J)), 2.0, J))
 
 
+def test_energy_at_ends_reads_a_take_that_fades():
+    qs = _quality_styles()
+    J = 2
+    per = E.KINETIC_WINDOW_S / E.KINETIC_HOP_S
+    n = int(qs.EDGE_S / E.KINETIC_HOP_S - per) + 1            # windows wholly inside the first EDGE_S
+    w = np.zeros((3 * n, 3 * J))
+    w[:n, :J] = 1.0                                           # summed: 2 at the start, 0.5 at the end
+    w[n:2 * n, :J] = 7.0
+    w[2 * n:, :J] = 0.25
+    w[:, 2 * J:] = 100.0                                      # accelerations: not energy
+    first, last = qs.energy_at_ends(w, 4.0, J)
+    assert np.isclose(first, 0.5) and np.isclose(last, 0.125)
+
+
 def test_per_style_tables_have_as_many_cells_as_headers():
     qs = _quality_styles()
     take = {"fid_k": 2.0, "skate": 0.5, "slide": 1.0, "seam": 0.9, "below": 0.0, "travel": 3.0, "jitter": 1.0,
-            "snaps": (0.5, 50.0), "still": 0.1}
+            "snaps": (0.5, 50.0), "still": 0.1, "ends": (1.0, 0.5)}
     res = {"unit": 1.0, "real_travel": [3.0], "held_out": (1.5, 1.0, 3.0), "all_travel": (2.0, 6.0),
            "real_below": 0.01, "n_val": 1, "real_snaps": (1.0, 60.0), "real_still": 0.0, "train_still": 0.02,
            "random": [take] * 2, "music": [take] * 2}
