@@ -112,13 +112,25 @@ def held_out_real(train_windows, unit, n_windows, draws=HELD_OUT_DRAWS, seed=0):
     return tuple(float(v) for v in np.percentile(out, [50, 10, 90])) if out else None
 
 
+def validation_songs(seqs, fps):
+    """{song: melody line at fps} of the validation dances that have audio (Tang)."""
+    return {song: melody.music_melody_line(y, 22050, fps)
+            for song, name, y in data_mod.tang_songs(seqs, valid=True, sr=22050)}
+
+
+def music_request(dance, songs, T):
+    """(line, melody_source) of music mode for a validation dance: its song's melody line where it
+    has one (held at its end), else its own line (CMU dances are 4-21 s: played back and forth)."""
+    if dance.get("song") in songs:
+        return melody.hold_to(songs[dance["song"]], T), "music"
+    return melody.mirror_to(dance["melody"], T), "curve"
+
+
 def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
     """-> [(style, results or None)]: every style's takes measured against its own real dances."""
     fps, skel = model.fps, model.skel
     dskel, seqs, _ = data_mod.load_dataset(fps, log=lambda *_: None)
-    songs = {}
-    for song, name, y in data_mod.tang_songs(seqs, valid=True, sr=22050):
-        songs[song] = melody.music_melody_line(y, 22050, fps)
+    songs = validation_songs(seqs, fps)
     take_windows = int((seconds - E.KINETIC_WINDOW_S) / E.KINETIC_HOP_S + 1e-6) + 1   # a fresh take's
     rows = []
     for style in model.styles:
@@ -150,15 +162,8 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
         for mode in ("random", "music"):
             per_seed = []
             for seed in range(seeds):
-                d = val[seed % len(val)]
-                line, src = None, None
-                if mode == "music":
-                    if d.get("song") in songs:
-                        line, src = melody.hold_to(songs[d["song"]], T), "music"
-                    else:       # CMU dances are 4-21 s: their line runs on back and forth
-                        line, src = melody.mirror_to(d["melody"], T), "curve"
-                m = synth.generate(style, seconds, seed=seed, model=model, melody=line,
-                                   melody_source=src or "curve")[0]
+                line, src = music_request(val[seed % len(val)], songs, T) if mode == "music" else (None, "curve")
+                m = synth.generate(style, seconds, seed=seed, model=model, melody=line, melody_source=src)[0]
                 pos, grot = skeleton.fk(skel, m.local_rot, m.root_pos)
                 k = np.array(E.kinetic_windows(pos[m.lead_in:], fps))
                 per_seed.append({"fid_k": E.frechet(k, ref) / unit,

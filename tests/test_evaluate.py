@@ -230,3 +230,18 @@ def test_the_style_classifier_trains_on_one_torch_thread_and_is_the_same_twice()
     assert seen == [1, 1] and torch.get_num_threads() == before
     for p, q in zip(a.net.parameters(), b.net.parameters()):
         assert torch.equal(p, q)
+
+
+def test_seam_of_names_the_fastest_joint_in_the_first_seconds_and_its_ratio():
+    from conftest import benchmarks_on_path
+    benchmarks_on_path()
+    import seams
+    skel = Skeleton.default()
+    T, J, fps = 300, len(skel.names), 30.0
+    rng = np.random.default_rng(5)
+    pos = np.cumsum(rng.normal(0, 0.02, (T, J, 3)), axis=0)
+    hand = skel.index["RightHand"]
+    pos[20:, hand] += [0.5, 0.0, 0.0]                     # a 15 m/s jump at frame 20: 0.67 s in
+    ratio, joint, t = seams.seam_of(skel, pos, fps)
+    assert joint == "RightHand" and np.isclose(t, 20 / fps)
+    assert np.isclose(ratio, E.seam_ratio(pos, fps, 1.5)) and ratio > 5

@@ -1,0 +1,94 @@
+"""The seam target over enough takes: per style and mode, the share of takes whose first 1.5 s
+move some joint faster than 1.5x the take's 99th percentile of joint speed (evaluate.seam_ratio),
+with the worst takes named (seed, joint, time). The target is a bound on every take, and 8 takes
+(quality_styles' table) show a row's maximum only as well as 8 draws can: over 64 seeds the
+music-mode rows hold several times the takes over the bound that seeds 0-7 show.
+
+Takes as in quality_styles: 30 s, generate() defaults, music mode from the validation dance's song
+(or its own line for the CMU styles). Two seed ranges, 0.. and 100.., so a change judged here is
+judged on takes it was not tuned on.
+
+    python benchmarks/seams.py [--seeds 32] [--weights W] [--out benchmarks/RESULTS_seams.md]
+"""
+import argparse
+import os
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+import quality_styles as Q  # noqa: E402
+from dance_synth_addon.core import blas, skeleton, synth  # noqa: E402
+from training import data as data_mod, evaluate as E  # noqa: E402
+
+BOUND = 1.5
+SEED_RANGES = (0, 100)
+WORST = 3
+
+
+def seam_of(skel, pos, fps, first_s=Q.SEAM_S):
+    """(ratio, joint name, time s) of the fastest joint in the first `first_s` over the take's p99
+    (the ratio is evaluate.seam_ratio's)."""
+    sp = np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps          # (T-1, J)
+    n = int(first_s * fps)
+    t, j = np.unravel_index(int(np.argmax(sp[:n])), sp[:n].shape)
+    return E.seam_ratio(pos, fps, first_s), skel.names[j], (t + 1) / fps
+
+
+def measure(model, seeds, seconds=Q.SECONDS, log=print):
+    """-> [(style, mode, [(seed, ratio, joint, time)])] for each style with validation dances."""
+    fps, skel = model.fps, model.skel
+    _, seqs, _ = data_mod.load_dataset(fps, log=lambda *_: None)
+    songs = Q.validation_songs(seqs, fps)
+    T = int(seconds * fps)
+    out = []
+    for style in model.styles:
+        val = data_mod.dances(seqs, style, valid=True)
+        if not val:
+            continue
+        for mode in ("random", "music"):
+            rows = []
+            for base in SEED_RANGES:
+                for i in range(seeds):
+                    line, src = Q.music_request(val[i % len(val)], songs, T) if mode == "music" else (None, "curve")
+                    m = synth.generate(style, seconds, seed=base + i, model=model, melody=line, melody_source=src)[0]
+                    pos = skeleton.fk(skel, m.local_rot, m.root_pos)[0]
+                    rows.append((base + i, *seam_of(skel, pos, fps)))
+            out.append((style, mode, rows))
+            log(f"{style} {mode} done")
+    return out
+
+
+def table(results, seeds):
+    lines = [f"| style | mode | takes | over {BOUND:g}x p99 (seeds {SEED_RANGES[0]}.. / {SEED_RANGES[1]}..) "
+             "| median | p90 | max | worst takes (seed: ratio, joint, s into the take) |", "|---|---|---|---|---|---|---|---|"]
+    for style, mode, rows in results:
+        r = np.array([x[1] for x in rows])
+        split = [int(np.sum(r[k * seeds:(k + 1) * seeds] > BOUND)) for k in range(len(SEED_RANGES))]
+        worst = sorted(rows, key=lambda x: -x[1])[:WORST]
+        lines.append(f"| {style} | {mode} | {len(r)} | {int(np.sum(r > BOUND))} ({100 * np.mean(r > BOUND):.0f} %; "
+                     f"{' / '.join(map(str, split))}) | {np.median(r):.2f} | {np.percentile(r, 90):.2f} | {r.max():.2f} | "
+                     + "; ".join(f"{s}: {v:.2f}, {j}, {t:.2f}" for s, v, j, t in worst) + " |")
+    return lines
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=32, help="takes per seed range")
+    ap.add_argument("--weights", help="a weights file to judge instead of the bundled one")
+    ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "RESULTS_seams.md"))
+    args = ap.parse_args()
+    model = synth.load_model(args.weights)
+    res = measure(model, args.seeds)
+    text = "\n".join([f"# Seams: measured by `python benchmarks/seams.py --seeds {args.seeds}`", "",
+                      __doc__.split("\n\n")[0].replace("\n", " ") + f" OpenBLAS kernels {blas.core_name()}.", ""]
+                     + table(res, args.seeds)) + "\n"
+    print(text)
+    with open(args.out, "w") as f:
+        f.write(text)
+
+
+if __name__ == "__main__":
+    main()
