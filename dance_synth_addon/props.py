@@ -77,7 +77,7 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
     keep_moving: BoolProperty(name="Keep Moving", default=True,
                               description="A random take that stands still goes on as a fresh take from another "
                                           "seed clip, joined without a jump (the styles the weights are calibrated "
-                                          "for: the bundled waltz and cha-cha); off: as sampled")
+                                          "for: the bundled waltz, cha-cha, modern and tango); off: as sampled")
     beat_sync: FloatProperty(name="Beat Sync", default=1.0, min=0.0, max=1.0,
                              description="Put the dance's steps on the music's beats: the take is nudged in time, "
                                          "at most 0.18 s with a melody (0: off). "

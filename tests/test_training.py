@@ -409,6 +409,15 @@ def test_style_columns_only_trains_one_style_and_leaves_the_others_bit_exact(tmp
             assert torch.equal(v, before[k]), k
 
 
+def test_keep_moving_takes_the_stillest_level_that_is_ten_percent_nearer():
+    from training import calibrate
+    grid = (-1.2, -0.9)
+    assert calibrate.choose_level({None: 2.0, -1.2: 2.0, -0.9: 1.7}, grid) == -0.9   # -1.2 never joined
+    assert calibrate.choose_level({None: 2.0, -1.2: 1.8, -0.9: 1.2}, grid) == -1.2   # the fewest joins that do it
+    assert calibrate.choose_level({None: 2.0, -1.2: 1.85, -0.9: 1.9}, grid) is None  # 5-7 % nearer: as sampled
+    assert calibrate.choose_level({None: 2.0, -1.2: 1.9, -0.9: 1.8}, grid) == -0.9   # exactly 10 % passes
+
+
 def test_calibrate_writes_stage_radii_jitter_shares_steps_and_pins_the_runtime_reads(tmp_path, data_dir):
     from conftest import tiny_weights
     from training import calibrate
@@ -425,7 +434,7 @@ def test_calibrate_writes_stage_radii_jitter_shares_steps_and_pins_the_runtime_r
     assert set(model.step_interval) == {"waltz", "salsa"} and all(0.3 < v < 2.0 for v in model.step_interval.values())
     m = synth.generate("salsa", 5.0, seed=1, model=model)[0]
     assert np.isfinite(m.root_pos).all() and "jitter_sigma" in m.info
-    assert set(model.still_z) <= {"waltz", "salsa"} and all(v == synth.STILL_Z for v in model.still_z.values())
+    assert set(model.still_z) <= {"waltz", "salsa"} and set(model.still_z.values()) <= set(calibrate.KEEP_MOVING_Z)
     # seed clips re-chosen from the training windows: 8 per style, real frames of the data
     assert model.seeds.shape == (16,) + before.shape[1:] and not np.array_equal(model.seeds[:len(before)], before)
 

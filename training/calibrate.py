@@ -13,13 +13,14 @@ takes out: of PIN_GRID, the one whose takes (PIN_SEEDS, random and driven by tra
 melody lines) are nearest the style's training dances in FID_k, among those that leave the feet
 sliding no more than the training dances' feet do, if it is at least 10 % nearer than the full pin;
 and sampling.still_z (core/synth.py), for the styles whose random takes, continued afresh where
-they stand still, come at least 10 % nearer the training dances in mean FID_k. Validation dances are not read: they stay the
+they stand still (at the stillest level of KEEP_MOVING_Z that does it), come at least 10 % nearer the
+training dances in mean FID_k. Validation dances are not read: they stay the
 unit of the benchmarks, and the pin seeds are not the benchmarks' seeds.
 
     python training/calibrate.py [WEIGHTS] [--data-dir DIR] [--dry-run] [--seed-candidates 32]
                                  [--screen-seconds 30]      # about 27 minutes on the bundled weights
     python training/calibrate.py [WEIGHTS] --pin-only       # the pin strengths alone, about 2 minutes
-    python training/calibrate.py [WEIGHTS] --keep-moving-only    # still_z alone, about 3 minutes
+    python training/calibrate.py [WEIGHTS] --keep-moving-only    # still_z alone, about 4 minutes
 """
 import argparse
 import os
@@ -171,13 +172,22 @@ def pin_strengths(model, seqs, styles, grid=PIN_GRID, seeds=PIN_SEEDS, seconds=P
 
 
 KEEP_MOVING_GAIN = 0.9       # continued afresh only where it takes the mean FID_k to this share or less
+KEEP_MOVING_Z = (synth.STILL_Z, -0.9)   # the levels tried, stillest first, in style stds under the mean:
+#                                         at -1.2 a style as spread as modern (std 0.9x its mean) never joins
 
 
-def keep_moving_levels(model, seqs, styles, seeds=PIN_SEEDS, seconds=PIN_S, log=print):
-    """{style: synth.STILL_Z} for the styles whose random takes (seeds, seconds), continued afresh
-    where they stand still, are nearer the style's training dances than without: the mean FID_k
-    over the seeds (a standing take is an outlier, which a median hides) at most KEEP_MOVING_GAIN
-    of the takes' as sampled."""
+def choose_level(fid, grid):
+    """fid: {None (as sampled) or z: mean FID_k} -> the first z of `grid` (stillest first: the fewest
+    joins) whose mean FID_k is at most KEEP_MOVING_GAIN of the takes' as sampled, or None."""
+    passing = [z for z in grid if fid[z] <= KEEP_MOVING_GAIN * fid[None]]
+    return float(passing[0]) if passing else None
+
+
+def keep_moving_levels(model, seqs, styles, seeds=PIN_SEEDS, seconds=PIN_S, grid=KEEP_MOVING_Z, log=print):
+    """{style: z} for the styles whose random takes (seeds, seconds), continued afresh where their
+    5 s level falls z style stds under the mean, are nearer the style's training dances than without:
+    the mean FID_k over the seeds (a standing take is an outlier, which a median hides) at most
+    KEEP_MOVING_GAIN of the takes' as sampled; of the levels in `grid` that pass, the stillest."""
     out = {}
     fps, skel = model.fps, model.skel
     saved = dict(model.still_z)
@@ -188,16 +198,16 @@ def keep_moving_levels(model, seqs, styles, seeds=PIN_SEEDS, seconds=PIN_S, log=
                 continue
             ref = np.array([k for d in train for k in evaluate.kinetic_windows(evaluate.decode_fk(skel, d["features"])[0], fps)])
             fid = {}
-            for on in (False, True):
-                model.still_z = dict(saved, **{style: synth.STILL_Z}) if on else {k: v for k, v in saved.items() if k != style}
-                fid[on] = [evaluate.frechet(np.array(evaluate.kinetic_windows(
+            for z in (None,) + tuple(grid):
+                model.still_z = {k: v for k, v in saved.items() if k != style} if z is None else dict(saved, **{style: z})
+                fid[z] = float(np.mean([evaluate.frechet(np.array(evaluate.kinetic_windows(
                     skeleton.fk(skel, m.local_rot, m.root_pos)[0][m.lead_in:], fps)), ref)
-                    for m in (synth.generate(style, seconds, seed=seed, model=model)[0] for seed in seeds)]
-            keep = float(np.mean(fid[True])) <= KEEP_MOVING_GAIN * float(np.mean(fid[False]))
-            if keep:
-                out[style] = synth.STILL_Z
-            log(f"  {style}: {'keeps moving' if keep else 'as sampled'}; mean FID_k as sampled "
-                f"{np.mean(fid[False]):.2f}, continued afresh {np.mean(fid[True]):.2f}")
+                    for m in (synth.generate(style, seconds, seed=seed, model=model)[0] for seed in seeds)]))
+            z = choose_level(fid, grid)
+            if z is not None:
+                out[style] = z
+            log(f"  {style}: {'as sampled' if z is None else 'keeps moving under z = %g' % z}; mean FID_k "
+                f"as sampled {fid[None]:.2f}, " + ", ".join(f"continued afresh under {z:g}: {fid[z]:.2f}" for z in grid))
     finally:
         model.still_z = saved
     return out

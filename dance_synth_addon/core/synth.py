@@ -168,8 +168,8 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
 
 
 STILL_WINDOW_S = 5.0      # a random take's melody level averaged over this long is its stillness
-STILL_Z = -1.2            # calibrate.py's level for the styles it helps: under the stillest 5 s of the
-#                           training dances of waltz (-1.15) and salsa (-0.91), over rumba's (-1.60)
+STILL_Z = -1.2            # calibrate.py's first level for the styles it helps: under the stillest 5 s of
+#                           the training dances of waltz (-1.15) and salsa (-0.91), over rumba's (-1.60)
 MAX_JOINS_PER_MIN = 4
 
 
