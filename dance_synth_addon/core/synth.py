@@ -202,6 +202,7 @@ def _sample_moving(model, style, X, rng, st, lead, joins, name):
     S, W = model.seed_frames, int(round(STILL_WINDOW_S * model.fps))
     fresh = fresh_lead(model)
     after = max(lead, S) + S
+    scan = after                     # windows ending before scan + W - 1 were checked: not still
     most = max(1, int(MAX_JOINS_PER_MIN * T / model.fps / 60.0))
     level = np.zeros(T)
     base, skip, buf = 0, 0, X        # buf's frames from `skip` on are X's from `base` on
@@ -217,21 +218,22 @@ def _sample_moving(model, style, X, rng, st, lead, joins, name):
                 X[:, base + done - skip:base + n - skip] = buf[:, done:n]
                 level[base + done - skip:base + n - skip] = melody_level(model, buf[0, done:n])
                 done = n
-                join = still_start(model, style, None, after, level=level[:base + n - skip])
+                join = still_start(model, style, None, scan, level=level[:base + n - skip])
                 if join is not None and join <= T - S:
                     frames.close()
                     break
                 join = None
+                scan = max(after, base + n - skip - W + 1)
         if join is None:                 # sampled to the end: the last frames checked too
             X[:, base + done - skip:] = buf[:, done:]
             level[base + done - skip:] = melody_level(model, buf[0, done:])
-            join = still_start(model, style, None, after, level=level) if len(joins) < most else None
+            join = still_start(model, style, None, scan, level=level) if len(joins) < most else None
             if join is None or join > T - S:
                 return
         joins.append(join)
         base, skip = join, fresh
         buf = _seeded_frames(model, style, fresh + T - join, None, rng)
-        after = join + W
+        after = scan = join + W
 
 
 def fresh_lead(model):
