@@ -105,7 +105,7 @@ def main():
                                               if d.get("song") in val_songs][:1]
         ref = unit = real_skate = None
         if val and train:
-            ref = np.array([k for d in train for k in E.kinetic_windows(E.decode_fk(dskel, d["features"])[0], fps)])
+            ref = E.dances_kinetic_windows(dskel, train, fps)
             vp = [E.decode_fk(dskel, d["features"]) for d in val]
             unit = E.frechet(np.array([k for p, _ in vp for k in E.kinetic_windows(p, fps)]), ref)
             real_skate = np.mean([Q.skating(dskel, p, g, fps) for p, g in vp])

@@ -196,7 +196,7 @@ def keep_moving_levels(model, seqs, styles, seeds=PIN_SEEDS, seconds=PIN_S, grid
             train = data_mod.dances(seqs, style, valid=False)
             if not train or model.seed_clips(style) is None:
                 continue
-            ref = np.array([k for d in train for k in evaluate.kinetic_windows(evaluate.decode_fk(skel, d["features"])[0], fps)])
+            ref = evaluate.dances_kinetic_windows(skel, train, fps)
             fid = {}
             for z in (None,) + tuple(grid):
                 model.still_z = {k: v for k, v in saved.items() if k != style} if z is None else dict(saved, **{style: z})

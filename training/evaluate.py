@@ -90,6 +90,12 @@ def kinetic_windows(pos, fps, window_s=KINETIC_WINDOW_S, hop_s=KINETIC_HOP_S):
     return [kinetic_features(pos[a:a + W], fps) for a in range(0, len(pos) - W + 1, H)]
 
 
+def dances_kinetic_windows(skel, dances, fps):
+    """(N, 3J): the kinetic_windows of the dances (data dicts with "features"), pooled: a style's
+    reference for FID_k."""
+    return np.array([k for d in dances for k in kinetic_windows(decode_fk(skel, d["features"])[0], fps)])
+
+
 def geometric_features(skel, pos):
     """(T, J, 3) -> (G,): fraction of frames for which each boolean pose relation holds (after
     Mueller et al.'s relational features: hands above head/shoulders, hands in front/behind, hands
