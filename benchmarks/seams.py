@@ -1,8 +1,10 @@
 """The seam target over enough takes: per style and mode, the share of takes whose first 1.5 s
-move some joint faster than 1.5x the take's 99th percentile of joint speed (evaluate.seam_ratio),
+move some joint faster than 1.5x the take's 99th percentile of joint speed (core.seam.seam_ratio),
 with the worst takes named (seed, joint, time). The target is a bound on every take, and 8 takes
 (quality_styles' table) show a row's maximum only as well as 8 draws can: over 64 seeds the
-music-mode rows hold several times the takes over the bound that seeds 0-7 show.
+music-mode rows hold several times the takes over the bound that seeds 0-7 show. Beside the takes
+as shipped (Clean Start on: a take whose start pops is drawn again, core.synth.REDRAWS), the
+model's own first draws: how often its hand-off bursts, and the extra sampling that costs.
 
 Takes as in quality_styles: 30 s, generate() defaults, music mode from the validation dance's song
 (or its own line for the CMU styles). Two seed ranges, 0.. and 100.., so a change judged here is
@@ -20,25 +22,26 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 import quality_styles as Q  # noqa: E402
-from dance_synth_addon.core import blas, skeleton, synth  # noqa: E402
-from training import data as data_mod, evaluate as E  # noqa: E402
+from dance_synth_addon.core import blas, seam, skeleton, synth  # noqa: E402
+from training import data as data_mod  # noqa: E402
 
-BOUND = 1.5
+BOUND = seam.SEAM_BOUND
 SEED_RANGES = (0, 100)
 WORST = 3
 
 
 def seam_of(skel, pos, fps, first_s=Q.SEAM_S):
     """(ratio, joint name, time s) of the fastest joint in the first `first_s` over the take's p99
-    (the ratio is evaluate.seam_ratio's)."""
+    (the ratio is core.seam.seam_ratio's)."""
     sp = np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps          # (T-1, J)
     n = int(first_s * fps)
     t, j = np.unravel_index(int(np.argmax(sp[:n])), sp[:n].shape)
-    return E.seam_ratio(pos, fps, first_s), skel.names[j], (t + 1) / fps
+    return seam.seam_ratio(pos, fps, first_s), skel.names[j], (t + 1) / fps
 
 
 def measure(model, seeds, seconds=Q.SECONDS, log=print):
-    """-> [(style, mode, [(seed, ratio, joint, time)])] for each style with validation dances."""
+    """-> [(style, mode, [(seed, ratio, joint, time, first draw's ratio, draws)])] for each style with
+    validation dances."""
     fps, skel = model.fps, model.skel
     _, seqs, _ = data_mod.load_dataset(fps, log=lambda *_: None)
     songs = Q.validation_songs(seqs, fps)
@@ -55,7 +58,8 @@ def measure(model, seeds, seconds=Q.SECONDS, log=print):
                     line, src = Q.music_request(val[i % len(val)], songs, T) if mode == "music" else (None, "curve")
                     m = synth.generate(style, seconds, seed=base + i, model=model, melody=line, melody_source=src)[0]
                     pos = skeleton.fk(skel, m.local_rot, m.root_pos)[0]
-                    rows.append((base + i, *seam_of(skel, pos, fps)))
+                    draws = m.info["seam_draws"]
+                    rows.append((base + i, *seam_of(skel, pos, fps), draws[0], len(draws)))
             out.append((style, mode, rows))
             log(f"{style} {mode} done")
     return out
@@ -63,14 +67,17 @@ def measure(model, seeds, seconds=Q.SECONDS, log=print):
 
 def table(results, seeds):
     lines = [f"| style | mode | takes | over {BOUND:g}x p99 (seeds {SEED_RANGES[0]}.. / {SEED_RANGES[1]}..) "
-             "| median | p90 | max | worst takes (seed: ratio, joint, s into the take) |", "|---|---|---|---|---|---|---|---|"]
+             "| median | p90 | max | worst takes (seed: ratio, joint, s into the take) "
+             f"| first draws over {BOUND:g}x (max) | draws per take |", "|---|---|---|---|---|---|---|---|---|---|"]
     for style, mode, rows in results:
         r = np.array([x[1] for x in rows])
+        first = np.array([x[4] for x in rows])
         split = [int(np.sum(r[k * seeds:(k + 1) * seeds] > BOUND)) for k in range(len(SEED_RANGES))]
         worst = sorted(rows, key=lambda x: -x[1])[:WORST]
         lines.append(f"| {style} | {mode} | {len(r)} | {int(np.sum(r > BOUND))} ({100 * np.mean(r > BOUND):.0f} %; "
                      f"{' / '.join(map(str, split))}) | {np.median(r):.2f} | {np.percentile(r, 90):.2f} | {r.max():.2f} | "
-                     + "; ".join(f"{s}: {v:.2f}, {j}, {t:.2f}" for s, v, j, t in worst) + " |")
+                     + "; ".join(f"{s}: {v:.2f}, {j}, {t:.2f}" for s, v, j, t, _, _ in worst)
+                     + f" | {int(np.sum(first > BOUND))} ({first.max():.2f}) | {np.mean([x[5] for x in rows]):.2f} |")
     return lines
 
 

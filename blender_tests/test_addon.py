@@ -198,19 +198,20 @@ def test_cli_melody_csv_and_continue_extends_the_range(addon, tmp_path):
     assert sc.frame_end > end
 
 
-def test_keep_moving_reaches_the_sampling(addon):
-    """The panel's Keep Moving (shown for random dance) is the sampling's keep_moving."""
+def test_keep_moving_and_clean_start_reach_the_sampling(addon):
+    """The panel's Keep Moving (shown for random dance) and Clean Start are the sampling's."""
     from dance_synth_addon import dance_scene, ops
     s = bpy.context.scene.dance_synth
-    before = s.source, s.keep_moving
+    before = s.source, s.keep_moving, s.clean_start
     try:
         s.source = "NONE"
-        for on in (False, True):
-            s.keep_moving = on
-            p = ops._params(s)
-            assert p.keep_moving is on and dance_scene.settings_of(bpy.context.scene, p).keep_moving is on
+        for name in ("keep_moving", "clean_start"):
+            for on in (False, True):
+                setattr(s, name, on)
+                p = ops._params(s)
+                assert getattr(p, name) is on and getattr(dance_scene.settings_of(bpy.context.scene, p), name) is on
     finally:
-        s.source, s.keep_moving = before
+        s.source, s.keep_moving, s.clean_start = before
 
 
 def test_a_take_that_went_on_afresh_says_when(addon):
@@ -219,11 +220,17 @@ def test_a_take_that_went_on_afresh_says_when(addon):
     from dance_synth_addon.core import synth
     model = synth.load_model()
     model.still_z["waltz"] = 0.0                       # any window slower than the mean is still
-    m = synth.generate("waltz", 12.0, seed=0, model=model)[0]
+    m = synth.generate("waltz", 12.0, seed=0, model=model, clean_start=False)[0]
     times = m.info.get("fresh_from_s")
     assert times
     arm = bake.create_armature(bpy.context, m.skeleton, name="FreshTest", with_mesh=False)
     action = bake.bake_motion(bpy.context, arm, m)
-    assert dance_scene.fresh_starts([action]) == f"{action.name} at " + ", ".join(f"{t:.1f} s" for t in times)
+    assert dance_scene.take_notes([action]) == ("stood still, went on afresh: "
+                                                f"{action.name} at " + ", ".join(f"{t:.1f} s" for t in times))
     plain = bake.bake_motion(bpy.context, arm, synth.generate("waltz", 4.0, seed=0, keep_moving=False)[0])
-    assert dance_scene.fresh_starts([plain]) == ""
+    assert dance_scene.take_notes([plain]) == ""
+    m.info.update(fresh_from_s=[], seam_draws=[1.9, 1.2], kept_draw=1)       # a start drawn again (core.synth)
+    redrawn = bake.bake_motion(bpy.context, arm, m)
+    assert dance_scene.take_notes([redrawn]) == f"start popped, drawn again: {redrawn.name} (draw 2 of 2)"
+    m.info.update(seam_draws=[1.6, 1.9, 1.7, 1.8], kept_draw=0)
+    assert dance_scene.take_notes([bake.bake_motion(bpy.context, arm, m)]).endswith("(draw 1 of 4, still 1.60x its p99)")

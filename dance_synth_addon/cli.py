@@ -87,7 +87,7 @@ def run(argv, log=print):
                                        temperature=args.temperature, control_gain=args.melody_follow,
                                        seconds=args.seconds or 0.0,
                                        foot_lock=not args.no_foot_lock, keep_on_stage=not args.free_travel,
-                                       keep_moving=not args.as_sampled,
+                                       keep_moving=not args.as_sampled, clean_start=not args.as_sampled,
                                        use_melody=use_melody,
                                        melody_source=melody_source_of_args(args), beat_sync=beat_sync_of_args(args))
         if args.melody and args.tempo:
@@ -107,7 +107,9 @@ def run(argv, log=print):
                 arms = [o.name for o in bpy.data.objects if o.type == "ARMATURE"]
                 raise DanceSynthError(f"no armature named {args.rig!r} in the file; armatures: {', '.join(arms) or 'none'}")
         arm, actions = dance_scene.generate(context, p)
-        log(f"generated {len(actions)} take(s) on {arm.name}: {', '.join(a.name for a in actions)}")
+        notes = dance_scene.take_notes(actions)
+        log(f"generated {len(actions)} take(s) on {arm.name}: {', '.join(a.name for a in actions)}"
+            + (f"; {notes}" if notes else ""))
         if rig is not None:
             from . import retarget
             lines = []

@@ -153,6 +153,7 @@ class GenerateParams:
     foot_lock: bool = True
     keep_on_stage: bool = True    # False: free travel (core.stage)
     keep_moving: bool = True      # False: a still random take stays as sampled (core.synth.still_start)
+    clean_start: bool = True      # False: a take whose start pops is not drawn again (core.synth.REDRAWS)
     use_melody: bool = True       # False: random dance
     beat_sync: float = 0.0        # 0..1: re-time onto the scene's beats (beats_for)
     melody_source: str = None     # "music" (audio/MIDI: mapped by rank), "curve" (drawn: linearly);
@@ -161,22 +162,30 @@ class GenerateParams:
     take: int = None              # one take number (1-based) of the batch alone; None: takes 1..takes
 
 
-def fresh_starts(actions):
-    """'take_name at 16.8 s, ...' for the takes that stood still and went on afresh (their info's
-    fresh_from_s, core.synth), or ''."""
-    out = []
+def take_notes(actions):
+    """What Generate reports of its takes besides their names, from each take's info (core.synth):
+    'stood still, went on afresh: take at 16.8 s, ...' (fresh_from_s) and 'start drawn again:
+    take (draw 2 of 2), ...' (seam_draws, kept_draw), or ''."""
+    fresh, redrawn = [], []
     for a in actions:
-        times = json.loads(a[bake.ACTION_KEY]).get("fresh_from_s", [])
-        if times:
-            out.append(f"{a.name} at " + ", ".join(f"{t:.1f} s" for t in times))
-    return "; ".join(out)
+        info = json.loads(a[bake.ACTION_KEY])
+        if info.get("fresh_from_s"):
+            fresh.append(f"{a.name} at " + ", ".join(f"{t:.1f} s" for t in info["fresh_from_s"]))
+        draws = info.get("seam_draws", [])
+        if len(draws) > 1:
+            kept = info.get("kept_draw", 0)
+            still = f", still {draws[kept]:.2f}x its p99" if draws[kept] > seam.SEAM_BOUND else ""
+            redrawn.append(f"{a.name} (draw {kept + 1} of {len(draws)}{still})")
+    return "; ".join(([f"stood still, went on afresh: {'; '.join(fresh)}"] if fresh else [])
+                     + ([f"start popped, drawn again: {', '.join(redrawn)}"] if redrawn else []))
 
 
 def settings_of(scene, p):
     """GenerateParams -> synth.Settings (how the takes are sampled)."""
     return synth.Settings.of(temperature=p.temperature, foot_lock=p.foot_lock, control_gain=p.control_gain,
                              melody_source=p.melody_source or melody_source_of(scene.dance_synth),
-                             beat_sync=p.beat_sync, keep_on_stage=p.keep_on_stage, keep_moving=p.keep_moving)
+                             beat_sync=p.beat_sync, keep_on_stage=p.keep_on_stage, keep_moving=p.keep_moving,
+                             clean_start=p.clean_start)
 
 
 def melody_source_of(settings):

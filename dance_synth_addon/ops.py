@@ -20,6 +20,7 @@ def _params(s, use_melody=None):
                                       temperature=s.temperature,
                                       control_gain=s.melody_follow, seconds=s.seconds, foot_lock=s.foot_lock,
                                       keep_on_stage=s.keep_on_stage, keep_moving=s.keep_moving,
+                                      clean_start=s.clean_start,
                                       use_melody=(s.source != "NONE") if use_melody is None else use_melody,
                                       beat_sync=s.beat_sync if s.source != "NONE" else 0.0,
                                       melody_source=dance_scene.melody_source_of(s))
@@ -189,10 +190,10 @@ class DANCE_SYNTH_OT_generate(bpy.types.Operator):
         s = _settings(context)
         s.armature = arm
         s.take = actions[0].name
-        fresh = dance_scene.fresh_starts(actions)
+        notes = dance_scene.take_notes(actions)
         self.report({"INFO"}, f"Generated {len(actions)} take(s) on {arm.name}: {', '.join(a.name for a in actions)}"
                     + (f"; {self.note}" if getattr(self, "note", None) else "")
-                    + (f"; stood still, went on afresh: {fresh}" if fresh else ""))
+                    + (f"; {notes}" if notes else ""))
 
     def execute(self, context):  # synchronous (background mode, scripts)
         try:

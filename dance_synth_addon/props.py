@@ -78,6 +78,10 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
                               description="A random take that stands still goes on as a fresh take from another "
                                           "seed clip, joined without a jump (the styles the weights are calibrated "
                                           "for: the bundled waltz, cha-cha, modern and tango); off: as sampled")
+    clean_start: BoolProperty(name="Clean Start", default=True,
+                              description="A take whose first 1.5 s move a joint faster than 1.5x its 99th "
+                                          "percentile (a pop as it leaves its seed clip) is drawn again, up to 3 "
+                                          "times, and the calmest start kept; off: as sampled")
     beat_sync: FloatProperty(name="Beat Sync", default=1.0, min=0.0, max=1.0,
                              description="Put the dance's steps on the music's beats: the take is nudged in time, "
                                          "at most 0.18 s with a melody (0: off). "

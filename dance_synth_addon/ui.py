@@ -80,6 +80,7 @@ class DANCE_SYNTH_PT_dance(_DancePanel, bpy.types.Panel):
         col.prop(s, "keep_on_stage")
         if s.source == "NONE":
             col.prop(s, "keep_moving")
+        col.prop(s, "clean_start")
         col.prop(s, "beat_sync")
         if s.beat_sync > 0 and s.source == "DRAWN" and not s.beats_json:
             col.prop(s, "preset_tempo", text="Tempo (BPM)")

@@ -699,7 +699,8 @@ def test_a_still_random_take_goes_on_afresh_with_pose_and_velocity_continuous():
 
 def test_cli_reports_where_a_random_take_went_on_afresh_and_as_sampled_keeps_it(tmp_path):
     """The bundled weights with the still level at the style's mean (any window slower than the
-    mean is still): the CLI writes the join times; --as-sampled makes none."""
+    mean is still): the CLI writes the join times and the take's seam draws; --as-sampled makes
+    neither."""
     from dance_synth_addon.core import cli
     t, meta = weights.load(weights.DEFAULT_PATH)
     meta["sampling"]["still_z"] = {"waltz": 0.0}
@@ -709,5 +710,38 @@ def test_cli_reports_where_a_random_take_went_on_afresh_and_as_sampled_keeps_it(
         out, js = tmp_path / "t.bvh", tmp_path / "s.json"
         assert cli.main(["generate", "--style", "waltz", "--seconds", "12", "--seed", "2", "--weights", w,
                          "--out", str(out), "--json", str(js)] + extra) == 0
-        fresh = json.loads(js.read_text())["takes"][0]["fresh_from_s"]
+        take = json.loads(js.read_text())["takes"][0]
+        fresh = take["fresh_from_s"]
         assert bool(fresh) == joined and all(0 < x < 12 for x in fresh)
+        assert bool(take["seam_draws"]) == joined          # --as-sampled: no start drawn again either
+
+
+def test_a_take_whose_start_pops_is_drawn_again_and_the_calmest_start_kept(tiny_model, monkeypatch):
+    """Clean Start: with the bound at 0 every draw pops, so a fresh take is drawn 1 + REDRAWS times
+    and keeps the draw with the lowest seam ratio (recomputed here from the kept motion); a draw
+    under the bound ends the redraws; a take alone is the same dance as in its batch; draw 0 is
+    the take as sampled (clean_start off); continuations and takes too short to have a p99 after
+    their first 1.5 s are never redrawn."""
+    from dance_synth_addon.core import seam
+    as_sampled = synth.generate("waltz", 6.0, seed=3, takes=2, model=tiny_model, clean_start=False)
+    assert all("seam_draws" not in m.info for m in as_sampled)
+    monkeypatch.setattr(seam, "SEAM_BOUND", 0.0)
+    batch = synth.generate("waltz", 6.0, seed=3, takes=2, model=tiny_model)
+    for m, plain in zip(batch, as_sampled):
+        draws = m.info["seam_draws"]
+        assert len(draws) == 1 + synth.REDRAWS and m.info["kept_draw"] == int(np.argmin(draws))
+        ratio = seam.seam_ratio(fk(tiny_model.skel, m.local_rot, m.root_pos)[0], tiny_model.fps)
+        assert np.isclose(ratio, min(draws), atol=1e-3)
+        assert np.isclose(draws[0], seam.seam_ratio(fk(tiny_model.skel, plain.local_rot, plain.root_pos)[0],
+                                                    tiny_model.fps), atol=1e-3)
+        assert np.array_equal(m.local_rot, plain.local_rot) == (m.info["kept_draw"] == 0)
+    alone = synth.generate("waltz", 6.0, seed=3, takes=2, take=2, model=tiny_model)[0]
+    assert np.array_equal(alone.local_rot, batch[1].local_rot) and alone.info["seam_draws"] == batch[1].info["seam_draws"]
+    monkeypatch.setattr(seam, "SEAM_BOUND", 1e9)
+    once = synth.generate("waltz", 6.0, seed=3, model=tiny_model)[0]
+    assert len(once.info["seam_draws"]) == 1 and np.array_equal(once.local_rot, as_sampled[0].local_rot)
+    monkeypatch.setattr(seam, "SEAM_BOUND", 0.0)
+    short = synth.generate("waltz", 4.0, seed=3, model=tiny_model)[0]
+    seed = tiny_model.seed_clips("waltz")[0].astype(np.float32)
+    cont = synth.generate("waltz", 6.0, seed=3, model=tiny_model, seed_motion=seed)[0]
+    assert "seam_draws" not in short.info and "seam_draws" not in cont.info

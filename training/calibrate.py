@@ -81,7 +81,7 @@ def _worst_seam(model, style, clip, d, start, k, seconds):
         out = []
         for j in range(SCREEN_TAKES):
             for drive in (None, line):
-                m = synth.generate(style, seconds, seed=1000 * k + j, model=model, melody=drive)[0]
+                m = synth.generate(style, seconds, seed=1000 * k + j, model=model, melody=drive, clean_start=False)[0]
                 out.append(evaluate.seam_ratio(skeleton.fk(model.skel, m.local_rot, m.root_pos)[0], model.fps))
     finally:
         model.seeds, model.seed_styles = seeds, ids

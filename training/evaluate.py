@@ -43,6 +43,7 @@ from training.kinematics import FOOT_JOINTS  # noqa: E402
 from dance_synth_addon.core import features, melody, stage, synth  # noqa: E402
 from dance_synth_addon.core.beatsync import motion_beats  # noqa: E402,F401 - Bailando's motion beats, one implementation
 from dance_synth_addon.core.skeleton import fk, FEET, MELODY_JOINTS  # noqa: E402
+from dance_synth_addon.core.seam import seam_ratio  # noqa: E402,F401 - the seam measure synthesis redraws by
 
 HIT_TOLERANCE_S = 0.1        # rhythm hit rate: a motion beat within this of a music beat is a hit
 BAS_SIGMA_S = 3.0 / 60.0     # Bailando: sigma = 3 frames at 60 fps
@@ -133,15 +134,6 @@ def geometric_features(skel, pos):
 
 def melody_line(skel, pos, fps):
     return melody.dance_melody_line(pos, fps, skel.idx(MELODY_JOINTS))
-
-
-def seam_ratio(pos, fps, first_s=1.5):
-    """The fastest joint speed in a take's first first_s seconds (where a take seeded with a clip
-    hands off from it) over the 99th percentile of the fastest joint's speed after them (above
-    1.5: a pop)."""
-    v = (np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps).max(1)
-    k = int(first_s * fps)
-    return float(v[:k].max() / max(np.percentile(v[k:], 99), 1e-9))
 
 
 def beat_align_score(motion_b, music_b, sigma=BAS_SIGMA_S):

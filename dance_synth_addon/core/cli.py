@@ -33,8 +33,9 @@ def add_generate_args(p):
     p.add_argument("--free-travel", action="store_true",
                    help="let the dance travel beyond the floor area its style's dances use (core/stage.py)")
     p.add_argument("--as-sampled", action="store_true",
-                   help="a random take that stands still stays so (default: it goes on as a fresh take where the "
-                        "weights are calibrated for it, core/synth.py still_start)")
+                   help="the takes as the model samples them: a random take that stands still stays so (default: "
+                        "it goes on as a fresh take where the weights are calibrated for it, core/synth.py "
+                        "still_start), and a take whose start pops is not drawn again (core/synth.py REDRAWS)")
     p.add_argument("--beat-sync", type=float, default=None,
                    help="0..1: put the dance's steps on the music's beats (default 1 with --audio or "
                         "--midi, else 0; with --melody it needs --tempo)")
@@ -139,7 +140,7 @@ def run_generate(args, log=print):
                            temperature=args.temperature,
                            control_gain=args.melody_follow, melody=line, foot_lock=not args.no_foot_lock, model=model,
                            keep_on_stage=not args.free_travel, keep_moving=not args.as_sampled,
-                           melody_source=melody_source_of_args(args))
+                           clean_start=not args.as_sampled, melody_source=melody_source_of_args(args))
     return model, takes
 
 
@@ -166,6 +167,7 @@ def summary(takes):
              "fps": m.fps, "seconds": m.frames / m.fps, "melody_r": m.info.get("melody_r"),
              "beat_pattern": m.info.get("beat_pattern"), "beat_mode": m.info.get("beat_mode"),
              "beat_anchors": m.info.get("beat_anchors"), "fresh_from_s": m.info.get("fresh_from_s", []),
+             "seam_draws": m.info.get("seam_draws", []), "kept_draw": m.info.get("kept_draw", 0),
              "contact_fraction": m.contacts.mean(axis=0).tolist(),
              "root_height_range": [float(m.root_pos[:, 1].min()), float(m.root_pos[:, 1].max())]}
             for m in takes]
@@ -191,9 +193,11 @@ def main(argv=None):
         for m, p in zip(takes, paths):
             bvh.write(p, m.skeleton, m.local_rot, m.root_pos, m.fps)
             r = m.info.get("melody_r")
-            fresh = m.info.get("fresh_from_s", [])
+            fresh, draws = m.info.get("fresh_from_s", []), m.info.get("seam_draws", [])
             print(f"wrote {p}: {m.frames} frames at {m.fps:g} fps" + (f", melody r = {r:.2f}" if r is not None else "")
-                  + (", stood still, went on afresh at " + ", ".join(f"{t:.1f} s" for t in fresh) if fresh else ""))
+                  + (", stood still, went on afresh at " + ", ".join(f"{t:.1f} s" for t in fresh) if fresh else "")
+                  + (f", start popped, drawn again (draw {m.info['kept_draw'] + 1} of {len(draws)})"
+                     if len(draws) > 1 else ""))
         if args.json:
             with outs.atomic_write(args.json, makedirs=True) as f:
                 json.dump({"takes": summary(takes), "files": paths}, f, indent=1, allow_nan=False)

@@ -33,6 +33,8 @@ class Settings:
     keep_on_stage: ease the slow wandering into the style's floor area (core.stage; False: free).
     dejitter: smooth the generated frames down to the style's 7-15 Hz share (core.dejitter).
     keep_moving: a random take that stands still goes on as a fresh take (synth.still_start).
+    clean_start: a fresh take whose first seconds pop (core.seam.seam_ratio over SEAM_BOUND) is
+    drawn again from its own next stream, up to synth.REDRAWS times, the calmest start kept.
     """
     temperature: float = 1.0
     foot_lock: bool = True
@@ -46,6 +48,7 @@ class Settings:
     keep_on_stage: bool = True
     dejitter: bool = True
     keep_moving: bool = True
+    clean_start: bool = True
 
     @classmethod
     def of(cls, settings=None, **overrides):

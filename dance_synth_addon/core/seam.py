@@ -14,6 +14,17 @@ import numpy as np
 from . import quat
 
 HALFLIFE_S = 0.2          # the offset's half-life: gone to 1 % in about 1.3 s
+SEAM_S = 1.5              # a take's first this many seconds, where it hands off from its seed clip,
+SEAM_BOUND = 1.5          # moving a joint faster than this many times the take's p99 is a pop
+
+
+def seam_ratio(pos, fps, first_s=SEAM_S):
+    """The fastest joint speed in a take's first first_s seconds (where a take seeded with a clip
+    hands off from it) over the 99th percentile of the fastest joint's speed after them (above
+    SEAM_BOUND: a pop). pos (T, J, 3) joint positions, T over first_s * fps."""
+    v = (np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps).max(1)
+    k = int(first_s * fps)
+    return float(v[:k].max() / max(np.percentile(v[k:], 99), 1e-9))
 
 
 def _decay(n, fps, halflife_s):

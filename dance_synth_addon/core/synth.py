@@ -151,20 +151,43 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
         if model.beat_phase:
             phase = beatsync.phase_channels(steps[0], T + lead, model.fps)
     out = []
+    draws = 1 + (REDRAWS if st.clean_start and lead and T > 3 * seam.SEAM_S * model.fps else 0)
     with blas.pinned(1):
         for i, k in enumerate(numbers):
-            rng = np.random.default_rng([seed, k])
-            X = _seeded_frames(model, style, T + lead, seed_motion, rng)
-            joins = []
-            if target is None and st.keep_moving and style in model.still_z:
-                frames = _sample_moving(model, style, X, rng, st, lead, joins, f"take {k + 1}")
-            else:
-                frames = sample_frames(model, style, X, None if target is None else [followed], [rng], st,
-                                       name=f"take {k + 1}", phases=None if phase is None else [phase])
-            for frac in frames:
-                yield (i + frac) / len(numbers)
-            out.append(_motion(model, style, seed, k, X[0], target, st, beats, steps, lead, joins))
+            best, ratios, shown = None, [], i / len(numbers)
+            for a in range(draws):
+                # draw 0 is the take's stream as it always was; a redraw has its own
+                rng = np.random.default_rng([seed, k] if a == 0 else [seed, k, a])
+                X = _seeded_frames(model, style, T + lead, seed_motion, rng)
+                joins = []
+                if target is None and st.keep_moving and style in model.still_z:
+                    frames = _sample_moving(model, style, X, rng, st, lead, joins, f"take {k + 1}")
+                else:
+                    frames = sample_frames(model, style, X, None if target is None else [followed], [rng], st,
+                                           name=f"take {k + 1}", phases=None if phase is None else [phase])
+                for frac in frames:
+                    shown = max(shown, (i + frac) / len(numbers))      # held while a take is redrawn
+                    yield shown
+                m = _motion(model, style, seed, k, X[0], target, st, beats, steps, lead, joins)
+                if draws == 1:
+                    best = m
+                    break
+                ratios.append(seam.seam_ratio(skeleton.fk(model.skel, m.local_rot, m.root_pos)[0], model.fps))
+                if best is None or ratios[-1] < min(ratios[:-1]):
+                    best = m
+                if ratios[-1] <= seam.SEAM_BOUND:
+                    break
+            if ratios:
+                best.info["seam_draws"] = [round(r, 3) for r in ratios]
+                best.info["kept_draw"] = int(np.argmin(ratios))
+            out.append(best)
     return out
+
+
+REDRAWS = 3               # a fresh take whose start pops is drawn again at most this often (Settings.clean_start):
+#                           the bundled model's hand-off from its seed clip bursts over the bound in 12-17 %
+#                           of music-driven waltz and rumba takes (benchmarks/RESULTS_seams.md), and the
+#                           bursts of different draws are nearly independent
 
 
 STILL_WINDOW_S = 5.0      # a random take's melody level averaged over this long is its stillness
