@@ -7,9 +7,11 @@ and the supporting foot's slide (the lower foot's ball, at any height: the skati
 a foot held just over its threshold) as ratios to the validation dances', the seam (fastest joint
 in the first 1.5 s over the take's 99th percentile), frames with a foot more than 1 cm below the
 floor, still windows (5 s windows whose horizontal kinetic energy, summed over the joints, is
-under a quarter of the style's training windows' mean: a take standing or swaying in place), the energy (the same sum) in a take's first and last 10 s over the training windows' mean (a take that fades), and travel (farthest from the start within 30 s) beside the validation dances' and the range
-of all the style's real dances (training ones too: one or two validation dances are not a range;
-modern and salsa dances are 4-21 s long, so theirs is a lower bound for 30 s), and jitter (the
+under a quarter of the style's training windows' mean: a take standing or swaying in place), the energy (the same sum) in a take's first and last 10 s over the training windows' mean (a take that fades), and travel (farthest from the start within 30 s) beside the validation dances' (the median over
+their 30 s stretches, every 5 s) and the range over every 30 s stretch of all the style's real
+dances (training ones too: one or two validation dances are not a range; a take is one stretch,
+and the farthest over a 3-minute dance's stretches is more than one stretch goes; modern and
+salsa dances are 4-21 s long, so theirs is a lower bound for 30 s), and jitter (the
 share of joint-velocity power at 7-15 Hz, core.dejitter) as a ratio to the validation dances', and
 snaps: frames in which some bone's direction turns more than 45 degrees from the frame before.
 Mean and spread over seeds.
@@ -33,7 +35,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from dance_synth_addon.core import blas, dejitter, melody, skeleton, synth  # noqa: E402
 from training import data as data_mod, evaluate as E  # noqa: E402
-from training.evaluate import foot_points, lowest_foot, skating, travel  # noqa: E402,F401 - the per-style measures
+from training.evaluate import foot_points, lowest_foot, skating, stretch_travels, travel  # noqa: E402,F401 - the per-style measures
 
 SEAM_S = 1.5
 BELOW_M = 0.01
@@ -149,8 +151,8 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
         unit = E.frechet(val_k, ref)
         real_skate = np.mean([skating(dskel, p, g, fps) for p, g in val_pg])
         real_slide = np.mean([E.support_slide(dskel, p, g, fps) for p, g in val_pg])
-        real_travel = [travel(p, fps) for p, _ in val_pg]
-        all_travel = real_travel + [travel(p, fps) for p in train_pos]
+        real_travel = [float(np.median(stretch_travels(p, fps))) for p, _ in val_pg]
+        all_travel = [t for p in [p for p, _ in val_pg] + train_pos for t in stretch_travels(p, fps)]
         real_below = np.mean(np.concatenate([lowest_foot(dskel, p, g) < -BELOW_M for p, g in val_pg]))
         real_jitter = np.median([dejitter.jitter_share(p, fps) for p, _ in val_pg])
         real_snaps = [snaps(dskel, p) for p, _ in val_pg]
@@ -211,7 +213,7 @@ def table(rows):
     """Two tables: how real the takes are, and their defects."""
     real = ["| style | mode | FID_k (x real) per seed | held-out real dances' FID_k (x real; median, p10-p90) "
             "| foot skating (x real) | support foot slide (x real) | 7-15 Hz jitter (x real) "
-            "| travel in 30 s, m (validation; all real) |", "|---|---|---|---|---|---|---|---|"]
+            "| travel in 30 s, m (validation; all real stretches; takes outside them) |", "|---|---|---|---|---|---|---|---|"]
     defects = ["| style | mode | seam (x p99; median / max) | foot > 1 cm below floor "
                f"| frames with a bone turning > {SNAP_DEG:g} deg, per 1,000 (largest turn; real) "
                "| still 5 s windows (%; validation, training dances) "
@@ -230,7 +232,8 @@ def table(rows):
             real.append(f"| {style} | {mode} | {fids} | {held} | {ms([x['skate'] for x in r])} | {ms([x['slide'] for x in r])} | "
                         f"{ms([x['jitter'] for x in r])} | {ms([x['travel'] for x in r], '{:.1f}')} "
                         f"({', '.join(f'{t:.1f}' for t in res['real_travel'])}; "
-                        f"{res['all_travel'][0]:.1f}-{res['all_travel'][1]:.1f}) |")
+                        f"{res['all_travel'][0]:.1f}-{res['all_travel'][1]:.1f}; "
+                        f"{sum(not res['all_travel'][0] <= x['travel'] <= res['all_travel'][1] for x in r)} outside) |")
             defects.append(f"| {style} | {mode} | {np.median(seams):.2f} / {np.max(seams):.2f} | "
                            f"{ms([100 * x['below'] for x in r], '{:.1f}')} % (real {100 * res['real_below']:.1f} %) | "
                            f"{np.mean([x['snaps'][0] for x in r]):.1f} ({max(x['snaps'][1] for x in r):.0f} deg; real "

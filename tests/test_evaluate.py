@@ -245,3 +245,20 @@ def test_seam_of_names_the_fastest_joint_in_the_first_seconds_and_its_ratio():
     ratio, joint, t = seams.seam_of(skel, pos, fps)
     assert joint == "RightHand" and np.isclose(t, 20 / fps)
     assert np.isclose(ratio, E.seam_ratio(pos, fps, 1.5)) and ratio > 5
+
+
+def test_travel_of_each_30_s_stretch_and_its_farthest():
+    """A dancer walking out at 0.1 m/s for 40 s and back for 40 s: each 30 s stretch (every 5 s)
+    goes its own way; farthest is the largest of them, and a 30 s take is one stretch."""
+    from dance_synth_addon.core import stage
+    fps = 30
+    t = np.arange(80 * fps) / fps
+    x = np.where(t < 40, 0.1 * t, 8.0 - 0.1 * t)
+    xz = np.stack([x, np.zeros_like(x)], -1)
+    st = stage.stretch_travels(xz, fps)
+    starts = np.arange(0, len(t) - 30 * fps + 1, 5 * fps) / fps
+    assert len(st) == len(starts)
+    # a stretch from s goes out until 40 s, then back; its farthest is the larger excursion
+    want = [max(np.abs(x[int(s * fps):int(s * fps) + 30 * fps] - x[int(s * fps)])) for s in starts]
+    assert np.allclose(st, want) and np.isclose(st[0], 0.1 * (30 - 1 / fps))
+    assert stage.farthest(xz, fps) == max(st) and len(stage.stretch_travels(xz[:30 * fps], fps)) == 1

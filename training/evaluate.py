@@ -211,6 +211,12 @@ def travel(pos, fps):
     return stage.farthest(pos[:, 0, [0, 2]], fps, TRAVEL_S)
 
 
+def stretch_travels(pos, fps):
+    """travel() of each 30 s stretch (every 5 s) on its own: what one 30 s take is compared with
+    (the max over a long dance's stretches is larger than a single stretch's)."""
+    return stage.stretch_travels(pos[:, 0, [0, 2]], fps, TRAVEL_S)
+
+
 def frechet(a, b):
     """Frechet distance between Gaussians fitted to rows of a and b."""
     from scipy import linalg

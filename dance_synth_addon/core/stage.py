@@ -47,12 +47,18 @@ def keep_on_stage(root_pos, fps, radius):
     return out
 
 
+def stretch_travels(xz, fps, window_s=30.0):
+    """How far a horizontal path (T, 2) gets from where each window_s stretch starts (stretches
+    every 5 s; one for a path of at most window_s), as a list."""
+    n = int(window_s * fps)
+    starts = range(0, max(1, len(xz) - n + 1), int(5 * fps))
+    return [float(np.linalg.norm(xz[a:a + n] - xz[a], axis=-1).max()) for a in starts]
+
+
 def farthest(xz, fps, window_s=30.0):
     """The farthest a horizontal path (T, 2) gets from where a window_s stretch starts (max over
     stretches every 5 s)."""
-    n = int(window_s * fps)
-    starts = range(0, max(1, len(xz) - n + 1), int(5 * fps))
-    return max(float(np.linalg.norm(xz[a:a + n] - xz[a], axis=-1).max()) for a in starts)
+    return max(stretch_travels(xz, fps, window_s))
 
 
 def slow_travel(root_xz, fps, window_s=30.0):
