@@ -74,7 +74,7 @@ benchmarks: $(VENV)/.train
 	$(PY) benchmarks/retarget_rigs.py
 	$(PY) benchmarks/hostile_inputs.py
 	$(PY) benchmarks/control.py
-	$(PY) benchmarks/beats.py           # needs ../shared/data; writes benchmarks/RESULTS_beats.md
+	$(PY) benchmarks/beats.py --seeds 24  # needs ../shared/data; writes benchmarks/RESULTS_beats.md
 	$(PY) benchmarks/quality.py     # needs ../shared/data; writes benchmarks/RESULTS.md, per-style section included
 	$(PY) benchmarks/seams.py       # needs ../shared/data; writes benchmarks/RESULTS_seams.md (64 takes per style and mode)
 
