@@ -23,10 +23,16 @@ sys.path.insert(0, ROOT)
 from dance_synth_addon.core import synth, weights as W  # noqa: E402
 
 
-def numpy_run(model, seconds, takes, melody=None, foot_lock=False):
+def draws(ms):
+    """Takes sampled for these Motions: a take whose start popped was drawn again (Clean Start)."""
+    return sum(len(m.info.get("seam_draws", [0])) for m in ms)
+
+
+def numpy_run(model, seconds, takes, melody=None, foot_lock=False, with_draws=False):
     t0 = time.perf_counter()
-    synth.generate(model.styles[0], seconds, seed=0, takes=takes, model=model, melody=melody, foot_lock=foot_lock)
-    return time.perf_counter() - t0
+    ms = synth.generate(model.styles[0], seconds, seed=0, takes=takes, model=model, melody=melody, foot_lock=foot_lock)
+    dt = time.perf_counter() - t0
+    return (dt, draws(ms)) if with_draws else dt
 
 
 def matmul_floor(model, n):
@@ -107,7 +113,8 @@ def main():
             tt, R = float("nan"), 0
         rows.append((takes, dt, steps, tt, peak))
     line = np.sin(np.arange(n) / 40.0)
-    t_mel = min(numpy_run(model, a.seconds, 1, melody=line, foot_lock=True) for _ in range(3))
+    t_mel, n_mel = min(numpy_run(model, a.seconds, 1, melody=line, foot_lock=True, with_draws=True) for _ in range(3))
+    n_rand = [numpy_run(model, a.seconds, takes, with_draws=True)[1] for takes in (1, 4)]
     floor, nbytes, nmat = min(matmul_floor(model, n) for _ in range(3))
     print(f"weights: {os.path.relpath(a.weights, ROOT)} ({os.path.getsize(a.weights) / 2**20:.1f} MB), "
           f"load + validate {load_s * 1000:.0f} ms; model rate {fps:g} fps; {a.seconds:g} s = {n} frames; 1 core")
@@ -117,9 +124,10 @@ def main():
     for takes, dt, steps, tt, peak in rows:
         print(f"| {takes} | {dt:.2f} | {a.seconds * takes / dt:.0f}x | {steps / n * 1000:.3f} | {tt / n * 1000:.3f} | "
               f"{tt / steps:.1f}x faster | {peak / 2**20:.0f} |")
+    print(f"\nSampled takes (a take whose start pops is drawn again): {n_rand[0]} for 1 take, {n_rand[1]} for 4.")
     print(f"\ntorch eager re-runs the encoder over its {R}-frame receptive field each step; numpy streams (ring buffers).")
     print(f"\n1 take with a melody line and foot lock (what the panel runs): {t_mel:.2f} s, "
-          f"{a.seconds / t_mel:.0f}x real time.")
+          f"{a.seconds / t_mel:.0f}x real time ({n_mel} draw{'s' if n_mel > 1 else ''}).")
     print(f"Matrix products alone ({nmat:.1f} per step, {nbytes / 1e6:.1f} MB of weights per step): {floor:.2f} s for {n} steps "
           f"({floor / n * 1000:.3f} ms/step, {nbytes * n / floor / 1e9:.0f} GB/s): the floor of one take at this model size.")
     secs = a.long_minutes * 60
@@ -134,7 +142,8 @@ def main():
     ok = bool(np.all(np.isfinite(m.local_rot)) and np.all(np.isfinite(m.root_pos)))
     print(f"\n{a.long_minutes:g}-minute dance with a melody: {dt:.1f} s, peak traced memory {peak / 2**20:.0f} MB "
           f"({peak / m.frames / 1024:.1f} KB per frame: output arrays grow with length, model state is constant); "
-          f"finite: {ok}; root height {m.root_pos[:, 1].min():.2f}..{m.root_pos[:, 1].max():.2f} m")
+          f"finite: {ok}; root height {m.root_pos[:, 1].min():.2f}..{m.root_pos[:, 1].max():.2f} m; "
+          f"{draws([m])} draw{'s' if draws([m]) > 1 else ''}")
 
 
 if __name__ == "__main__":
