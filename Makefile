@@ -76,7 +76,7 @@ benchmarks: $(VENV)/.train
 	$(PY) benchmarks/control.py
 	$(PY) benchmarks/beats.py --seeds 24  # needs ../shared/data; writes benchmarks/RESULTS_beats.md
 	$(PY) benchmarks/quality.py     # needs ../shared/data; writes benchmarks/RESULTS.md, per-style section included
-	$(PY) benchmarks/seams.py       # needs ../shared/data; writes benchmarks/RESULTS_seams.md (64 takes per style and mode)
+	$(PY) benchmarks/seams.py       # needs ../shared/data; writes benchmarks/RESULTS_seams.md (64 takes per style and mode), docs/clean_start.png
 
 clean:
 	rm -rf $(OUT) dist .pytest_cache

@@ -10,7 +10,7 @@ Takes as in quality_styles: 30 s, generate() defaults, music mode from the valid
 (or its own line for the CMU styles). Two seed ranges, 0.. and 100.., so a change judged here is
 judged on takes it was not tuned on.
 
-    python benchmarks/seams.py [--seeds 32] [--weights W] [--out benchmarks/RESULTS_seams.md]
+    python benchmarks/seams.py [--seeds 32] [--weights W] [--out benchmarks/RESULTS_seams.md] [--plot docs/clean_start.png]
 """
 import argparse
 import os
@@ -81,14 +81,53 @@ def table(results, seeds):
     return lines
 
 
+def plot(model, results, path, rows=(("waltz", "music"), ("rumba", "music"))):
+    """The take whose first draw popped most in each of `rows`: its fastest joint over the take's
+    p99 through the first 6 s, the first draw (as sampled) against the draw Clean Start kept."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fps, skel = model.fps, model.skel
+    _, seqs, _ = data_mod.load_dataset(fps, log=lambda *_: None)
+    songs = Q.validation_songs(seqs, fps)
+    T = int(Q.SECONDS * fps)
+    fig, axes = plt.subplots(len(rows), 1, figsize=(11, 2.6 * len(rows)), sharex=True)
+    for ax, (style, mode) in zip(np.atleast_1d(axes), rows):
+        found = [r for st, md, r in results if (st, md) == (style, mode)]
+        if not found:
+            continue
+        seed = max(found[0], key=lambda x: x[4])[0]
+        val = data_mod.dances(seqs, style, valid=True)
+        line, src = Q.music_request(val[(seed % 100) % len(val)], songs, T) if mode == "music" else (None, "curve")
+        for clean, label in ((False, "first draw (as sampled)"), (True, "the draw Clean Start kept")):
+            m = synth.generate(style, Q.SECONDS, seed=seed, model=model, melody=line, melody_source=src,
+                               clean_start=clean)[0]
+            pos = skeleton.fk(skel, m.local_rot, m.root_pos)[0]
+            v = (np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps).max(1)
+            k = int(Q.SEAM_S * fps)
+            n = int(6 * fps)
+            ax.plot(np.arange(1, n + 1) / fps, v[:n] / np.percentile(v[k:], 99), label=label)
+        ax.axhline(BOUND, color="k", ls="--", lw=0.8)
+        ax.axvline(Q.SEAM_S, color="gray", lw=0.8)
+        ax.set_ylabel("fastest joint / p99")
+        ax.set_title(f"{style}, {mode}, seed {seed}: the first {Q.SEAM_S:g} s against the bound {BOUND:g}", fontsize=9)
+        ax.legend(loc="upper right", fontsize=7)
+    np.atleast_1d(axes)[-1].set_xlabel("seconds into the take")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=32, help="takes per seed range")
     ap.add_argument("--weights", help="a weights file to judge instead of the bundled one")
     ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "RESULTS_seams.md"))
+    ap.add_argument("--plot", default=os.path.join(ROOT, "docs", "clean_start.png"), help="'' for none")
     args = ap.parse_args()
     model = synth.load_model(args.weights)
     res = measure(model, args.seeds)
+    if args.plot:
+        plot(model, res, args.plot)
     text = "\n".join([f"# Seams: measured by `python benchmarks/seams.py --seeds {args.seeds}`", "",
                       __doc__.split("\n\n")[0].replace("\n", " ") + f" OpenBLAS kernels {blas.core_name()}.", ""]
                      + table(res, args.seeds)) + "\n"
