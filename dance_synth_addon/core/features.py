@@ -107,6 +107,31 @@ def encode(skel, local_rot, root_pos, fps, contacts=None):
     return x
 
 
+def rederive(skel, prev, cur, fps):
+    """Frame `cur` (..., D) unnormalised, after `prev`, with its angvel, pos and vel features made
+    those its own rotations and root imply (what encode gives for these two frames), the rest kept.
+    A sampled frame's redundant features are drawn apart from its rotations; synthesis can hand the
+    network these instead (Settings.reread). prev's pos features are taken as its positions."""
+    J = len(skel.names)
+    lay = layout(J)
+    lead = cur.shape[:-1]
+    out = np.array(cur, dtype=np.float64, copy=True)
+    q0 = quat.exp(np.asarray(prev, np.float64)[..., _sl(lay, "rot")].reshape(lead + (J, 3)))
+    q1 = quat.exp(out[..., _sl(lay, "rot")].reshape(lead + (J, 3)))
+    out[..., _sl(lay, "angvel")] = (quat.log(quat.mul(quat.inv(q0), q1)) * fps).reshape(lead + (3 * J,))
+    d = out[..., _sl(lay, "root")]
+    root = np.zeros(lead + (3,))
+    root[..., 1] = d[..., 3]
+    here = fk(skel, q1, root)[0]                          # in its own heading frame, over its ground point
+    out[..., _sl(lay, "pos")] = here.reshape(lead + (3 * J,))
+    step = np.zeros(lead + (3,))
+    step[..., 0], step[..., 2] = d[..., 1], d[..., 2]      # the root's move, in prev's heading frame
+    before = np.asarray(prev, np.float64)[..., _sl(lay, "pos")].reshape(lead + (J, 3)) - step[..., None, :]
+    turn = quat.from_yaw(-d[..., 0])                       # prev's heading frame seen from this one
+    out[..., _sl(lay, "vel")] = ((here - quat.rotate(turn[..., None, :], before)) * fps).reshape(lead + (3 * J,))
+    return out
+
+
 def decode(skel, x, start_heading=0.0, start_xz=(0.0, 0.0)):
     """Features (T, D) -> (local_rot (T, J, 4), root_pos (T, 3), contacts (T, 2)).
 
