@@ -763,6 +763,10 @@ def test_rederived_features_are_what_encode_gives_the_two_frames():
     assert np.allclose(y, x[1:], atol=1e-9)
     one = features.rederive(skel, x[10], x[11] + np.eye(x.shape[1])[features.layout(J)["vel"][0]], 30.0)
     assert np.allclose(one, x[11], atol=1e-9)      # a sampled velocity off its rotations is put back
+    # its positions (rotation matrices, for speed) are fk()'s
+    q = quat.normalize(rng.normal(size=(7, J, 4)))
+    p = rng.normal(size=(7, 3))
+    assert np.allclose(features._positions(skel, q, p), fk(skel, q, p)[0], atol=1e-12)
 
 
 def test_reread_styles_sample_at_their_temperature_with_consistent_features(tiny_model):
