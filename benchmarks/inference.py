@@ -28,11 +28,11 @@ def draws(ms):
     return sum(len(m.info.get("seam_draws", [0])) for m in ms)
 
 
-def numpy_run(model, seconds, takes, melody=None, foot_lock=False, with_draws=False):
+def numpy_run(model, seconds, takes, melody=None, foot_lock=False):
+    """-> (seconds, takes sampled) of one generate() call."""
     t0 = time.perf_counter()
     ms = synth.generate(model.styles[0], seconds, seed=0, takes=takes, model=model, melody=melody, foot_lock=foot_lock)
-    dt = time.perf_counter() - t0
-    return (dt, draws(ms)) if with_draws else dt
+    return time.perf_counter() - t0, draws(ms)
 
 
 def matmul_floor(model, n):
@@ -101,7 +101,7 @@ def main():
     n = int(a.seconds * fps)
     rows = []
     for takes in (1, 4):
-        dt = min(numpy_run(model, a.seconds, takes) for _ in range(3))   # best of 3, without tracemalloc (it slows numpy)
+        dt, n_drawn = min(numpy_run(model, a.seconds, takes) for _ in range(3))   # best of 3, without tracemalloc (it slows numpy)
         tracemalloc.start()
         numpy_run(model, a.seconds, takes)
         peak = tracemalloc.get_traced_memory()[1]
@@ -111,20 +111,19 @@ def main():
             tt, R = torch_steps(tensors, meta, n, takes)
         except ImportError:
             tt, R = float("nan"), 0
-        rows.append((takes, dt, steps, tt, peak))
+        rows.append((takes, dt, steps, tt, peak, n_drawn))
     line = np.sin(np.arange(n) / 40.0)
-    t_mel, n_mel = min(numpy_run(model, a.seconds, 1, melody=line, foot_lock=True, with_draws=True) for _ in range(3))
-    n_rand = [numpy_run(model, a.seconds, takes, with_draws=True)[1] for takes in (1, 4)]
+    t_mel, n_mel = min(numpy_run(model, a.seconds, 1, melody=line, foot_lock=True) for _ in range(3))
     floor, nbytes, nmat = min(matmul_floor(model, n) for _ in range(3))
     print(f"weights: {os.path.relpath(a.weights, ROOT)} ({os.path.getsize(a.weights) / 2**20:.1f} MB), "
           f"load + validate {load_s * 1000:.0f} ms; model rate {fps:g} fps; {a.seconds:g} s = {n} frames; 1 core")
     print()
     print("| takes | generate() total s | real-time factor | numpy ms/step | torch eager ms/step | numpy vs torch | peak MB (numpy) |")
     print("|---|---|---|---|---|---|---|")
-    for takes, dt, steps, tt, peak in rows:
+    for takes, dt, steps, tt, peak, _ in rows:
         print(f"| {takes} | {dt:.2f} | {a.seconds * takes / dt:.0f}x | {steps / n * 1000:.3f} | {tt / n * 1000:.3f} | "
               f"{tt / steps:.1f}x faster | {peak / 2**20:.0f} |")
-    print(f"\nSampled takes (a take whose start pops is drawn again): {n_rand[0]} for 1 take, {n_rand[1]} for 4.")
+    print(f"\nSampled takes (a take whose start pops is drawn again): {rows[0][5]} for 1 take, {rows[1][5]} for 4.")
     print(f"\ntorch eager re-runs the encoder over its {R}-frame receptive field each step; numpy streams (ring buffers).")
     print(f"\n1 take with a melody line and foot lock (what the panel runs): {t_mel:.2f} s, "
           f"{a.seconds / t_mel:.0f}x real time ({n_mel} draw{'s' if n_mel > 1 else ''}).")

@@ -33,11 +33,11 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from dance_synth_addon.core import blas, dejitter, melody, skeleton, synth  # noqa: E402
+from dance_synth_addon.core import blas, dejitter, melody, seam, skeleton, synth  # noqa: E402
 from training import data as data_mod, evaluate as E  # noqa: E402
 from training.evaluate import foot_points, lowest_foot, skating, stretch_travels, travel  # noqa: E402,F401 - the per-style measures
 
-SEAM_S = 1.5
+SEAM_S = seam.SEAM_S
 BELOW_M = 0.01
 SNAP_DEG = 45.0          # a bone turning this far between two frames (30 fps) is a snap on screen
 STILL_SHARE = 0.25       # a 5 s window under this share of its style's mean horizontal kinetic energy is still
@@ -171,7 +171,7 @@ def measure(model, seeds=SEEDS, seconds=SECONDS, log=print):
                 per_seed.append({"fid_k": E.frechet(k, ref) / unit,
                                  "skate": skating(skel, pos, grot, fps) / real_skate,
                                  "slide": E.support_slide(skel, pos, grot, fps) / real_slide,
-                                 "seam": E.seam_ratio(pos, fps, SEAM_S),
+                                 "seam": seam.seam_ratio(pos, fps, SEAM_S),
                                  "below": float(np.mean(lowest_foot(skel, pos, grot) < -BELOW_M)),
                                  "travel": travel(pos, fps),
                                  "jitter": dejitter.jitter_share(pos[m.lead_in:], fps) / real_jitter,

@@ -33,18 +33,16 @@ WORST = 3
 def seam_of(skel, pos, fps, first_s=Q.SEAM_S):
     """(ratio, joint name, time s) of the fastest joint in the first `first_s` over the take's p99
     (the ratio is core.seam.seam_ratio's)."""
-    sp = np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps          # (T-1, J)
+    sp = seam.joint_speeds(pos, fps)                                   # (T-1, J)
     n = int(first_s * fps)
     t, j = np.unravel_index(int(np.argmax(sp[:n])), sp[:n].shape)
     return seam.seam_ratio(pos, fps, first_s), skel.names[j], (t + 1) / fps
 
 
-def measure(model, seeds, seconds=Q.SECONDS, log=print):
-    """-> [(style, mode, [(seed, ratio, joint, time, first draw's ratio, draws)])] for each style with
-    validation dances."""
+def measure(model, seqs, songs, seeds, seconds=Q.SECONDS, log=print):
+    """seqs: the dataset's dances, songs: Q.validation_songs of them -> [(style, mode, [(seed, ratio,
+    joint, time, first draw's ratio, draws)])] for each style with validation dances."""
     fps, skel = model.fps, model.skel
-    _, seqs, _ = data_mod.load_dataset(fps, log=lambda *_: None)
-    songs = Q.validation_songs(seqs, fps)
     T = int(seconds * fps)
     out = []
     for style in model.styles:
@@ -81,15 +79,13 @@ def table(results, seeds):
     return lines
 
 
-def plot(model, results, path, rows=(("waltz", "music"), ("rumba", "music"))):
+def plot(model, seqs, songs, results, path, rows=(("waltz", "music"), ("rumba", "music"))):
     """The take whose first draw popped most in each of `rows`: its fastest joint over the take's
     p99 through the first 6 s, the first draw (as sampled) against the draw Clean Start kept."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fps, skel = model.fps, model.skel
-    _, seqs, _ = data_mod.load_dataset(fps, log=lambda *_: None)
-    songs = Q.validation_songs(seqs, fps)
     T = int(Q.SECONDS * fps)
     fig, axes = plt.subplots(len(rows), 1, figsize=(11, 2.6 * len(rows)), sharex=True)
     for ax, (style, mode) in zip(np.atleast_1d(axes), rows):
@@ -103,7 +99,7 @@ def plot(model, results, path, rows=(("waltz", "music"), ("rumba", "music"))):
             m = synth.generate(style, Q.SECONDS, seed=seed, model=model, melody=line, melody_source=src,
                                clean_start=clean)[0]
             pos = skeleton.fk(skel, m.local_rot, m.root_pos)[0]
-            v = (np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps).max(1)
+            v = seam.joint_speeds(pos, fps).max(1)
             k = int(Q.SEAM_S * fps)
             n = int(6 * fps)
             ax.plot(np.arange(1, n + 1) / fps, v[:n] / np.percentile(v[k:], 99), label=label)
@@ -125,9 +121,11 @@ def main():
     ap.add_argument("--plot", default=os.path.join(ROOT, "docs", "clean_start.png"), help="'' for none")
     args = ap.parse_args()
     model = synth.load_model(args.weights)
-    res = measure(model, args.seeds)
+    _, seqs, _ = data_mod.load_dataset(model.fps, log=lambda *_: None)
+    songs = Q.validation_songs(seqs, model.fps)
+    res = measure(model, seqs, songs, args.seeds)
     if args.plot:
-        plot(model, res, args.plot)
+        plot(model, seqs, songs, res, args.plot)
     text = "\n".join([f"# Seams: measured by `python benchmarks/seams.py --seeds {args.seeds}`", "",
                       __doc__.split("\n\n")[0].replace("\n", " ") + f" OpenBLAS kernels {blas.core_name()}.", ""]
                      + table(res, args.seeds)) + "\n"

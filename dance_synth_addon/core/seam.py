@@ -18,11 +18,16 @@ SEAM_S = 1.5              # a take's first this many seconds, where it hands off
 SEAM_BOUND = 1.5          # moving a joint faster than this many times the take's p99 is a pop
 
 
+def joint_speeds(pos, fps):
+    """(T - 1, J) speed of each joint between frames (m/s), pos (T, J, 3) joint positions."""
+    return np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps
+
+
 def seam_ratio(pos, fps, first_s=SEAM_S):
     """The fastest joint speed in a take's first first_s seconds (where a take seeded with a clip
     hands off from it) over the 99th percentile of the fastest joint's speed after them (above
     SEAM_BOUND: a pop). pos (T, J, 3) joint positions, T over first_s * fps."""
-    v = (np.linalg.norm(np.diff(pos, axis=0), axis=-1) * fps).max(1)
+    v = joint_speeds(pos, fps).max(1)
     k = int(first_s * fps)
     return float(v[:k].max() / max(np.percentile(v[k:], 99), 1e-9))
 
