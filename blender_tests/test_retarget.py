@@ -43,8 +43,10 @@ def build(kind):
 
 def measure(arm, rig, act):
     """Mean distance of target hands/feet from the source's scaled trajectory (fraction of leg),
-    lowest target foot point above the floor, mean speed of the balls of the feet (toe heads; the
-    ankles without toe bones) during contacts, which the clean-up pins."""
+    the feet seen from their hip joints, worst frame over the bound the rig's thigh and shin
+    lengths put on it ("feet_over_bound"), lowest target foot point above the floor, mean speed of
+    the balls of the feet (toe heads; the ankles without toe bones) between two contact frames,
+    which the clean-up pins."""
     from dance_synth_addon import bake
     info = json.loads(act["dance_synth_retarget"])
     mp, s = info["map"], info["scale"]
@@ -76,6 +78,16 @@ def measure(arm, rig, act):
         arm_ratio[side] = chain(bl, [mp[n] for n in names]) * rig.matrix_world.to_scale()[0] / (
             chain(sb, names) * arm.matrix_world.to_scale()[0])
     rel = {j: ([], []) for j in ("LeftHand", "RightHand")}
+    # a foot seen from its hip joint is the sum of the thigh and shin vectors; copied directions
+    # leave it off the scaled dance's by at most the sum of |target segment - scale x dance segment|
+    ws, wt = arm.matrix_world.to_scale()[0], rig.matrix_world.to_scale()[0]
+    bound = {}
+    for side in ("Left", "Right"):
+        names = [side + n for n in ("UpLeg", "Leg", "Foot")]
+        bound[side] = sum(abs(np.linalg.norm(np.array(bl[mp[b]].head_local) - np.array(bl[mp[a]].head_local)) * wt
+                              - s * ws * np.linalg.norm(np.array(sb[b].head_local) - np.array(sb[a].head_local)))
+                          for a, b in zip(names, names[1:]))
+    from_hip = {j: [] for j in ("LeftFoot", "RightFoot")}
     low, balls, dance_balls = [], [], []
     for f in range(len(contacts)):
         ctx.scene.frame_set(start + f)
@@ -92,6 +104,11 @@ def measure(arm, rig, act):
             tgt = np.array(rig.matrix_world @ rig.pose.bones[mp[j]].head) - np.array(rig.matrix_world @ rig.pose.bones[mp[sh]].head)
             rel[j][0].append(arm_ratio[j[:-4]] * src)
             rel[j][1].append(tgt)
+        for j in from_hip:
+            hip = j.replace("Foot", "UpLeg")
+            sp = np.array(arm.matrix_world @ arm.pose.bones[j].head) - np.array(arm.matrix_world @ arm.pose.bones[hip].head)
+            tp = np.array(rig.matrix_world @ rig.pose.bones[mp[j]].head) - np.array(rig.matrix_world @ rig.pose.bones[mp[hip]].head)
+            from_hip[j].append(np.linalg.norm(tp - s * sp))
         feet = [np.array(rig.matrix_world @ rig.pose.bones[mp[n]].head) for n in ("LeftFoot", "RightFoot")]
         balls.append([np.array(rig.matrix_world @ rig.pose.bones[mp[side + "Toe"]].head) if side + "Toe" in mp else f
                       for side, f in zip(("Left", "Right"), feet)])
@@ -102,7 +119,7 @@ def measure(arm, rig, act):
     fps = bake.scene_fps(ctx.scene)
     v = np.linalg.norm(np.diff(balls[:, :, :2], axis=0), axis=-1) * fps
     dv = np.linalg.norm(np.diff(np.array(dance_balls)[:, :, :2], axis=0), axis=-1) * fps
-    c = contacts[1:] > 0.5
+    c = (contacts[1:] > 0.5) & (contacts[:-1] > 0.5)   # moving from one contact frame to the next
     def err(joints, centred):
         e = []
         for j in joints:
@@ -113,7 +130,9 @@ def measure(arm, rig, act):
         return float(np.mean(e)) / leg
     hands, feet = ("LeftHand", "RightHand"), ("LeftFoot", "RightFoot")
     arms = float(np.mean([np.linalg.norm(np.array(rel[j][1]) - np.array(rel[j][0]), axis=-1).mean() for j in hands])) / leg
+    feet_hip = max(float(np.max(from_hip[j])) - bound[j[:-4]] for j in feet) / leg   # worst frame over its bound
     return {"arms": arms, "hands": err(hands, True), "feet": err(feet, True), "hands_abs": err(hands, False), "feet_abs": err(feet, False),
+            "feet_over_bound": feet_hip, "feet_bound": max(bound.values()) / leg,
             "lowest": float(np.min(low) - floor), "contact_speed": float(v[c].mean()) if c.any() else 0.0,
             "dance_contact_speed": s * float(dv[c].mean()) if c.any() else 0.0}
 
@@ -138,7 +157,8 @@ def test_retarget_follows_the_dance(dance, kind):
           f"hands from shoulders with arm-length scaling {m_raw['arms']:.3f} "
           f"(absolute, with the proportion offset: feet {m_raw['feet_abs']:.3f}, hands {m_raw['hands_abs']:.3f}); "
           f"lowest foot point above floor {m_raw['lowest'] * 100:+.1f} cm -> {m_clean['lowest'] * 100:+.1f} cm "
-          f"with clean-up; ball speed in contact {m_raw['contact_speed']:.3f} -> {m_clean['contact_speed']:.3f} m/s")
+          f"with clean-up; ball speed in contact {m_raw['contact_speed']:.3f} -> {m_clean['contact_speed']:.3f} m/s; "
+          f"feet from the hip joints: worst frame {m_raw['feet_over_bound']:+.4f} over the proportions' bound {m_raw['feet_bound']:.3f}")
     assert set(bpy.data.actions) - before_actions == {raw, clean}   # new actions, nothing replaced
     if kind == "rigify":   # the generated rig's deform bones must move too, not just its controls
         assert preset == "rigify"
@@ -150,13 +170,17 @@ def test_retarget_follows_the_dance(dance, kind):
             assert np.linalg.norm(np.array(pb[ctl].head) - np.array(pb[deform].head)) < 1e-3, ctl
     # the transfer itself: every limb segment points where the dancer's does (0.65-1.2 deg measured)
     assert dirs["limb_worst_segment"] < 3.0 and dirs["stretch"] < 0.01
-    assert m_raw["feet"] < 0.05
+    # feet: the whole path follows the dance's (0.009-0.057 of leg; larger the more the rig's thigh
+    # and shin differ from the dance's in proportion and the more the knees bend), and seen from the
+    # hip joints no frame is further off than the rig's proportions allow
+    assert m_raw["feet"] < 0.08
+    assert m_raw["feet_over_bound"] < 1e-3
     # hands: the whole-path error scaled by leg length also counts the rig's proportions (the
     # metarig's arms are long for its legs: 6-12 % measured, depending on how much the arms move);
     # the transfer itself is judged on the hand's path from its shoulder, scaled by arm length
     assert m_raw["arms"] < 0.05
     assert m_clean["lowest"] > -0.01                       # no sinking through the floor
-    assert m_clean["contact_speed"] < 0.1 * m_raw["contact_speed"]   # pinned balls: 0.05-0.06x measured
+    assert m_clean["contact_speed"] < 0.1 * m_raw["contact_speed"]   # pinned balls: 0.03-0.05x measured
 
 
 def test_rest_pose_aware_t_and_a_pose_agree(dance):
