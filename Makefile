@@ -54,8 +54,8 @@ addon: $(VENV)/.runtime
 # (training/config.py preset cpu), export it, fine-tune it for melody control (the shipped recipe is
 # finetune_control.py's defaults: 249 iterations, lr 3e-5, melody weight 1.0), export that, fine-tune
 # salsa's own control columns against its data's kinetics (SALSA_STAGE, 15 min; the other styles stay
-# as they are), and write each style's stage radius, jitter share and screened seed clips into it
-# (training/calibrate.py, 22 min).
+# as they are), and write each style's stage radius, jitter share, screened seed clips, pin strength,
+# keep-moving level and re-read temperature into it (training/calibrate.py, about 30 min).
 SALSA_STAGE = --styles salsa --style-columns-only --kinetic-weight 1 --random-share 0.5 --lr 1e-3 --max-iterations 250
 
 weights: $(VENV)/.train

@@ -35,6 +35,12 @@ def numpy_run(model, seconds, takes, melody=None, foot_lock=False):
     return time.perf_counter() - t0, draws(ms)
 
 
+def _timed(model, style, seconds):
+    t0 = time.perf_counter()
+    synth.generate(style, seconds, seed=0, model=model)
+    return time.perf_counter() - t0
+
+
 def matmul_floor(model, n):
     """Seconds for only the step's matrix products (net.products(): d input rows every d frames), n
     steps: the memory-bandwidth floor of a step, whatever numpy does around them. Also the weight
@@ -114,6 +120,7 @@ def main():
         rows.append((takes, dt, steps, tt, peak, n_drawn))
     line = np.sin(np.arange(n) / 40.0)
     t_mel, n_mel = min(numpy_run(model, a.seconds, 1, melody=line, foot_lock=True) for _ in range(3))
+    reread = {st: min(_timed(model, st, a.seconds) for _ in range(3)) for st in sorted(model.reread_temperature)}
     floor, nbytes, nmat = min(matmul_floor(model, n) for _ in range(3))
     print(f"weights: {os.path.relpath(a.weights, ROOT)} ({os.path.getsize(a.weights) / 2**20:.1f} MB), "
           f"load + validate {load_s * 1000:.0f} ms; model rate {fps:g} fps; {a.seconds:g} s = {n} frames; 1 core")
@@ -127,6 +134,9 @@ def main():
     print(f"\ntorch eager re-runs the encoder over its {R}-frame receptive field each step; numpy streams (ring buffers).")
     print(f"\n1 take with a melody line and foot lock (what the panel runs): {t_mel:.2f} s, "
           f"{a.seconds / t_mel:.0f}x real time ({n_mel} draw{'s' if n_mel > 1 else ''}).")
+    if reread:
+        print("Styles whose sampled frames are re-read (core/features.py rederive, once per frame), 1 take: "
+              + ", ".join(f"{st} {dt:.2f} s" for st, dt in reread.items()) + ".")
     print(f"Matrix products alone ({nmat:.1f} per step, {nbytes / 1e6:.1f} MB of weights per step): {floor:.2f} s for {n} steps "
           f"({floor / n * 1000:.3f} ms/step, {nbytes * n / floor / 1e9:.0f} GB/s): the floor of one take at this model size.")
     secs = a.long_minutes * 60

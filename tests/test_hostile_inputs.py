@@ -122,6 +122,8 @@ def test_weights_npy_header_claiming_more_than_its_bytes_is_refused(tmp_path):
     (lambda m: m.update(sampling={"jitter_share": {"salsa": float("nan")}}), "jitter_share"),
     (lambda m: m.update(sampling={"jitter_share": []}), "jitter_share"),
     (lambda m: m.update(sampling={"pin_strength": {"salsa": 1.5}}), "pin_strength"),
+    (lambda m: m.update(sampling={"reread_temperature": {"salsa": 0.0}}), "reread_temperature"),
+    (lambda m: m.update(sampling={"reread_temperature": {"salsa": float("nan")}}), "reread_temperature"),
     (lambda m: m.update(sampling={"pin_strength": {"salsa": "firm"}}), "pin_strength"),
 ])
 def test_weights_meta_fields_are_range_checked(tmp_path, tiny_weights_path, edit, msg):

@@ -745,3 +745,55 @@ def test_a_take_whose_start_pops_is_drawn_again_and_the_calmest_start_kept(tiny_
     seed = tiny_model.seed_clips("waltz")[0].astype(np.float32)
     cont = synth.generate("waltz", 6.0, seed=3, model=tiny_model, seed_motion=seed)[0]
     assert "seam_draws" not in short.info and "seam_draws" not in cont.info
+
+
+def test_rederived_features_are_what_encode_gives_the_two_frames():
+    """features.rederive on each pair of frames of an encoded motion gives back its angvel, pos and
+    vel features (encode, over the whole motion, is the reference), for one frame or a batch."""
+    from dance_synth_addon.core import features
+    rng = np.random.default_rng(4)
+    skel = Skeleton.default()
+    T, J = 40, len(skel.names)
+    w = np.cumsum(rng.normal(scale=0.05, size=(T, J, 3)), axis=0)        # a wandering pose
+    rot = quat.exp(w)
+    root = np.cumsum(rng.normal(scale=0.02, size=(T, 3)), axis=0) + np.array([0.0, 0.9, 0.0])
+    rot[:, 0] = quat.mul(quat.from_yaw(np.linspace(0, 2.5, T)), rot[:, 0])   # and it turns
+    x = features.encode(skel, rot, root, 30.0)
+    y = features.rederive(skel, x[:-1], x[1:], 30.0)
+    assert np.allclose(y, x[1:], atol=1e-9)
+    one = features.rederive(skel, x[10], x[11] + np.eye(x.shape[1])[features.layout(J)["vel"][0]], 30.0)
+    assert np.allclose(one, x[11], atol=1e-9)      # a sampled velocity off its rotations is put back
+    # its positions (rotation matrices, for speed) are fk()'s
+    q = quat.normalize(rng.normal(size=(7, J, 4)))
+    p = rng.normal(size=(7, 3))
+    assert np.allclose(features._positions(skel, q, p), fk(skel, q, p)[0], atol=1e-12)
+
+
+def test_reread_styles_sample_at_their_temperature_with_consistent_features(tiny_model):
+    """A style the weights name in reread_temperature: its sampled frames' angvel / pos / vel are
+    their rotations' (features.rederive of the frame before), at that temperature times the
+    setting's; reread off, or another style, is sampled as drawn."""
+    from dance_synth_addon.core import features, sampling
+    model = tiny_model
+    saved = dict(model.reread_temperature)
+    try:
+        model.reread_temperature = {"waltz": 0.5}
+        S, T = model.seed_frames, 60
+        runs = {}
+        for key, st in (("reread", sampling.Settings()), ("off", sampling.Settings(reread=False)),
+                        ("half", sampling.Settings(reread=False, temperature=0.5))):
+            X = np.zeros((1, T, model.D), np.float32)
+            X[:, :S] = (model.seed_clips("waltz")[0] - model.mean) / model.std
+            runs[key] = sampling.run(sampling.sample_frames(model, "waltz", X, None, [np.random.default_rng(3)], st))
+        feats = runs["reread"][0].astype(np.float64) * model.std + model.mean
+        want = features.rederive(model.skel, feats[S:-1], feats[S + 1:], model.fps)
+        assert np.allclose(feats[S + 1:], want, atol=1e-3)                # float32 frames
+        off = runs["off"][0].astype(np.float64) * model.std + model.mean
+        assert not np.allclose(off[S + 1:], features.rederive(model.skel, off[S:-1], off[S + 1:], model.fps), atol=1e-3)
+        # the first sampled frame is drawn at the reread temperature: the same as 'half' before re-deriving
+        lay = features.layout(len(model.skel.names))
+        a, b = lay["rot"]
+        assert np.allclose(runs["reread"][0, S, a:b], runs["half"][0, S, a:b], atol=1e-5)
+        assert not np.allclose(runs["off"][0, S, a:b], runs["half"][0, S, a:b], atol=1e-5)
+    finally:
+        model.reread_temperature = saved

@@ -435,6 +435,8 @@ def test_calibrate_writes_stage_radii_jitter_shares_steps_and_pins_the_runtime_r
     m = synth.generate("salsa", 5.0, seed=1, model=model)[0]
     assert np.isfinite(m.root_pos).all() and "jitter_sigma" in m.info
     assert set(model.still_z) <= {"waltz", "salsa"} and set(model.still_z.values()) <= set(calibrate.KEEP_MOVING_Z)
+    assert set(model.reread_temperature) <= {"waltz", "salsa"} \
+        and set(model.reread_temperature.values()) <= set(calibrate.REREAD_GRID)
     # seed clips re-chosen from the training windows: 8 per style, real frames of the data
     assert model.seeds.shape == (16,) + before.shape[1:] and not np.array_equal(model.seeds[:len(before)], before)
 

@@ -14,13 +14,17 @@ melody lines) are nearest the style's training dances in FID_k, among those that
 sliding no more than the training dances' feet do, if it is at least 10 % nearer than the full pin;
 and sampling.still_z (core/synth.py), for the styles whose random takes, continued afresh where
 they stand still (at the stillest level of KEEP_MOVING_Z that does it), come at least 10 % nearer the
-training dances in mean FID_k. Validation dances are not read: they stay the
+training dances in mean FID_k; and sampling.reread_temperature (core/sampling.py reread), for the
+styles whose takes (random and driven by training dances' melody lines), sampled with each frame's
+features re-derived from its rotations at a temperature of REREAD_GRID, come at least 10 % nearer
+the training dances in mean FID_k (the nearest such temperature). Validation dances are not read: they stay the
 unit of the benchmarks, and the pin seeds are not the benchmarks' seeds.
 
     python training/calibrate.py [WEIGHTS] [--data-dir DIR] [--dry-run] [--seed-candidates 32]
-                                 [--screen-seconds 30]      # about 27 minutes on the bundled weights
+                                 [--screen-seconds 30]      # about 35 minutes on the bundled weights
     python training/calibrate.py [WEIGHTS] --pin-only       # the pin strengths alone, about 2 minutes
     python training/calibrate.py [WEIGHTS] --keep-moving-only    # still_z alone, about 4 minutes
+    python training/calibrate.py [WEIGHTS] --reread-only     # reread_temperature alone, about 8 minutes
 """
 import argparse
 import os
@@ -183,33 +187,67 @@ def choose_level(fid, grid):
     return float(passing[0]) if passing else None
 
 
+def _fid_by_setting(model, attr, style, settings, takes, ref):
+    """{setting: the mean FID_k against ref of the Motions takes() makes} with the model's per-style
+    map `attr` holding each of settings for the style (None: the style left out); restored after."""
+    saved = dict(getattr(model, attr))
+    fid = {}
+    try:
+        for v in settings:
+            setattr(model, attr, {k: x for k, x in saved.items() if k != style} if v is None else dict(saved, **{style: v}))
+            fid[v] = float(np.mean([evaluate.frechet(np.array(evaluate.kinetic_windows(
+                skeleton.fk(model.skel, m.local_rot, m.root_pos)[0][m.lead_in:], model.fps)), ref) for m in takes()]))
+    finally:
+        setattr(model, attr, saved)
+    return fid
+
+
 def keep_moving_levels(model, seqs, styles, seeds=PIN_SEEDS, seconds=PIN_S, grid=KEEP_MOVING_Z, log=print):
     """{style: z} for the styles whose random takes (seeds, seconds), continued afresh where their
     5 s level falls z style stds under the mean, are nearer the style's training dances than without:
     the mean FID_k over the seeds (a standing take is an outlier, which a median hides) at most
     KEEP_MOVING_GAIN of the takes' as sampled; of the levels in `grid` that pass, the stillest."""
     out = {}
-    fps, skel = model.fps, model.skel
-    saved = dict(model.still_z)
-    try:
-        for style in styles:
-            train = data_mod.dances(seqs, style, valid=False)
-            if not train or model.seed_clips(style) is None:
-                continue
-            ref = evaluate.dances_kinetic_windows(skel, train, fps)
-            fid = {}
-            for z in (None,) + tuple(grid):
-                model.still_z = {k: v for k, v in saved.items() if k != style} if z is None else dict(saved, **{style: z})
-                fid[z] = float(np.mean([evaluate.frechet(np.array(evaluate.kinetic_windows(
-                    skeleton.fk(skel, m.local_rot, m.root_pos)[0][m.lead_in:], fps)), ref)
-                    for m in (synth.generate(style, seconds, seed=seed, model=model)[0] for seed in seeds)]))
-            z = choose_level(fid, grid)
-            if z is not None:
-                out[style] = z
-            log(f"  {style}: {'as sampled' if z is None else 'keeps moving under z = %g' % z}; mean FID_k "
-                f"as sampled {fid[None]:.2f}, " + ", ".join(f"continued afresh under {z:g}: {fid[z]:.2f}" for z in grid))
-    finally:
-        model.still_z = saved
+    for style in styles:
+        train = data_mod.dances(seqs, style, valid=False)
+        if not train or model.seed_clips(style) is None:
+            continue
+        fid = _fid_by_setting(model, "still_z", style, (None,) + tuple(grid),
+                              lambda: (synth.generate(style, seconds, seed=seed, model=model)[0] for seed in seeds),
+                              evaluate.dances_kinetic_windows(model.skel, train, model.fps))
+        z = choose_level(fid, grid)
+        if z is not None:
+            out[style] = z
+        log(f"  {style}: {'as sampled' if z is None else 'keeps moving under z = %g' % z}; mean FID_k "
+            f"as sampled {fid[None]:.2f}, " + ", ".join(f"continued afresh under {z:g}: {fid[z]:.2f}" for z in grid))
+    return out
+
+
+REREAD_GRID = (0.4, 0.5, 0.6)   # temperatures tried: at 1.0 re-read takes run away (energy 4-11x the data's)
+
+
+def reread_temperatures(model, seqs, styles, seeds=PIN_SEEDS, seconds=PIN_S, grid=REREAD_GRID, log=print):
+    """{style: temperature} for the styles whose takes (seeds, seconds; random and driven by their
+    training dances' melody lines), re-read at that temperature, have a mean FID_k against the
+    style's training dances at most KEEP_MOVING_GAIN of the takes' as drawn: of `grid`, the nearest."""
+    out = {}
+    T = int(seconds * model.fps)
+    for style in styles:
+        train = data_mod.dances(seqs, style, valid=False)
+        if not train or model.seed_clips(style) is None:
+            continue
+
+        def takes():
+            for seed in seeds:
+                for drive in (None, melody.mirror_to(train[seed % len(train)]["melody"], T)):
+                    yield synth.generate(style, seconds, seed=seed, model=model, melody=drive)[0]
+        fid = _fid_by_setting(model, "reread_temperature", style, (None,) + tuple(grid), takes,
+                              evaluate.dances_kinetic_windows(model.skel, train, model.fps))
+        best = min(grid, key=lambda t: fid[t])
+        if fid[best] <= KEEP_MOVING_GAIN * fid[None]:
+            out[style] = float(best)
+        log(f"  {style}: {'re-read at %g' % best if style in out else 'as drawn'}; mean FID_k as drawn "
+            f"{fid[None]:.2f}, " + ", ".join(f"re-read at {t:g}: {fid[t]:.2f}" for t in grid))
     return out
 
 
@@ -224,12 +262,15 @@ def main(argv=None):
     one.add_argument("--pin-only", action="store_true", help="calibrate the pin strengths alone, keeping the rest")
     one.add_argument("--keep-moving-only", action="store_true",
                      help="calibrate which styles' still random takes go on afresh, keeping the rest")
+    one.add_argument("--reread-only", action="store_true",
+                     help="calibrate which styles' takes re-read their frames' features, keeping the rest")
     ap.add_argument("--pin-seconds", type=float, default=PIN_S)
     a = ap.parse_args(argv)
     tensors, meta = wmod.load(a.weights)
     skel, seqs, _ = data_mod.load_dataset(meta["fps"], a.data_dir, log=lambda *_: None)
-    if a.pin_only or a.keep_moving_only:     # one part alone, the rest of the file kept
-        part, key = (_pins, "pin_strength") if a.pin_only else (_keep_moving, "still_z")
+    if a.pin_only or a.keep_moving_only or a.reread_only:     # one part alone, the rest of the file kept
+        part, key = (_pins, "pin_strength") if a.pin_only else (_keep_moving, "still_z") if a.keep_moving_only \
+            else (_reread, "reread_temperature")
         found = part(tensors, meta, seqs, a.pin_seconds)
         if not a.dry_run:
             wmod.save(a.weights, tensors, meta)
@@ -249,9 +290,11 @@ def main(argv=None):
     tensors = dict(tensors, seeds=seeds, seed_styles=ids)
     _pins(tensors, meta, seqs, a.pin_seconds)
     _keep_moving(tensors, meta, seqs, a.pin_seconds)
+    _reread(tensors, meta, seqs, a.pin_seconds)
     if not a.dry_run:
         wmod.save(a.weights, tensors, meta)
-        print(f"wrote sampling.stage_radius, jitter_share, step_interval, pin_strength, still_z and the seed clips "
+        print(f"wrote sampling.stage_radius, jitter_share, step_interval, pin_strength, still_z, reread_temperature "
+              f"and the seed clips "
               f"into {a.weights}")
     return radii, shares
 
@@ -273,6 +316,16 @@ def _keep_moving(tensors, meta, seqs, seconds=PIN_S):
     levels = keep_moving_levels(model, seqs, meta["styles"], seconds=seconds)
     meta["sampling"] = dict(meta.get("sampling", {}), still_z=levels)
     return levels
+
+
+def _reread(tensors, meta, seqs, seconds=PIN_S):
+    """The styles whose takes re-read their frames' features (with the rest of meta's sampling as
+    it is), put into meta's sampling with their temperature."""
+    model = model_mod.Model(loaded=(tensors, meta))
+    print("re-read (each frame's features re-derived from its rotations while sampling):")
+    temps = reread_temperatures(model, seqs, meta["styles"], seconds=seconds)
+    meta["sampling"] = dict(meta.get("sampling", {}), reread_temperature=temps)
+    return temps
 
 
 if __name__ == "__main__":

@@ -107,6 +107,47 @@ def encode(skel, local_rot, root_pos, fps, contacts=None):
     return x
 
 
+def rederive(skel, prev, cur, fps):
+    """Frame `cur` (..., D) unnormalised, after `prev`, with its angvel, pos and vel features made
+    those its own rotations and root imply (what encode gives for these two frames), the rest kept.
+    A sampled frame's redundant features are drawn apart from its rotations; synthesis can hand the
+    network these instead (Settings.reread). prev's pos features are taken as its positions."""
+    J = len(skel.names)
+    lay = layout(J)
+    lead = cur.shape[:-1]
+    out = np.array(cur, dtype=np.float64, copy=True)
+    q0 = quat.exp(np.asarray(prev, np.float64)[..., _sl(lay, "rot")].reshape(lead + (J, 3)))
+    q1 = quat.exp(out[..., _sl(lay, "rot")].reshape(lead + (J, 3)))
+    out[..., _sl(lay, "angvel")] = (quat.log(quat.mul(quat.inv(q0), q1)) * fps).reshape(lead + (3 * J,))
+    d = out[..., _sl(lay, "root")]
+    root = np.zeros(lead + (3,))
+    root[..., 1] = d[..., 3]
+    here = _positions(skel, q1, root)                     # in its own heading frame, over its ground point
+    out[..., _sl(lay, "pos")] = here.reshape(lead + (3 * J,))
+    step = np.zeros(lead + (3,))
+    step[..., 0], step[..., 2] = d[..., 1], d[..., 2]      # the root's move, in prev's heading frame
+    before = np.asarray(prev, np.float64)[..., _sl(lay, "pos")].reshape(lead + (J, 3)) - step[..., None, :]
+    turn = quat.from_yaw(-d[..., 0])                       # prev's heading frame seen from this one
+    out[..., _sl(lay, "vel")] = ((here - quat.rotate(turn[..., None, :], before)) * fps).reshape(lead + (3 * J,))
+    return out
+
+
+def _positions(skel, q, root):
+    """fk()'s joint positions (..., J, 3) through rotation matrices: rederive runs once per sampled
+    frame, where fk's quaternion products cost 0.4 ms a frame; this a tenth (equal to 1e-12,
+    tests/test_synth.py)."""
+    from .skeleton import _levels
+    R = quat.to_matrix(q)                                 # (..., J, 3, 3) local
+    W = np.empty_like(R)
+    P = np.empty(q.shape[:-1] + (3,))
+    W[..., 0, :, :] = R[..., 0, :, :]
+    P[..., 0, :] = root
+    for c, p in _levels(skel):
+        W[..., c, :, :] = W[..., p, :, :] @ R[..., c, :, :]
+        P[..., c, :] = P[..., p, :] + (W[..., p, :, :] @ skel.offsets[c][..., None])[..., 0]
+    return P
+
+
 def decode(skel, x, start_heading=0.0, start_xz=(0.0, 0.0)):
     """Features (T, D) -> (local_rot (T, J, 4), root_pos (T, 3), contacts (T, 2)).
 

@@ -65,6 +65,7 @@ class Model:
         self.step_interval = dict(meta.get("sampling", {}).get("step_interval", {}))
         self.pin_strength = dict(meta.get("sampling", {}).get("pin_strength", {}))
         self.still_z = dict(meta.get("sampling", {}).get("still_z", {}))
+        self.reread_temperature = dict(meta.get("sampling", {}).get("reread_temperature", {}))
         self.beat_phase = bool(self.cfg.get("beat_phase", False))
         self.seed_frames = int(self.cfg["seed_frames"])
         self.seeds = tensors.get("seeds")

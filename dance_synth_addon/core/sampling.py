@@ -35,6 +35,12 @@ class Settings:
     keep_moving: a random take that stands still goes on as a fresh take (synth.still_start).
     clean_start: a fresh take whose first seconds pop (core.seam.seam_ratio over SEAM_BOUND) is
     drawn again from its own next stream, up to synth.REDRAWS times, the calmest start kept.
+    reread: for the styles the weights name (reread_temperature), each sampled frame's velocity,
+    angular velocity and position features are re-derived from its own rotations and root
+    (features.rederive) before the network reads it, and the take is sampled at that style's
+    temperature times `temperature`. The network's sampled velocities claim other speeds than its
+    rotations show; told its true ones, it runs away at full temperature (docs/experiments.md).
+    The control fine-tune samples without it (its torch pass re-derives the frames as drawn).
     """
     temperature: float = 1.0
     foot_lock: bool = True
@@ -49,6 +55,7 @@ class Settings:
     dejitter: bool = True
     keep_moving: bool = True
     clean_start: bool = True
+    reread: bool = True
 
     @classmethod
     def of(cls, settings=None, **overrides):
@@ -111,7 +118,13 @@ def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", 
     noise = SmoothNoise(rngs, Dc, st.noise_correlation, st.noise_order)
     zero_logits = np.zeros((B, 2), np.float32)
     cond_rows = np.zeros((B, static_terms.shape[1]), np.float32) if B > 1 else None
-    temperature = st.temperature
+    reread = st.reread and record is None and style in model.reread_temperature
+    temperature = st.temperature * (model.reread_temperature[style] if reread else 1.0)
+    if reread:
+        from .features import layout, rederive
+        lay = layout(len(model.skel.names))
+        derived = np.concatenate([np.arange(*lay[k]) for k in ("angvel", "pos", "vel")])
+        mean, std = model.mean.astype(np.float64), model.std.astype(np.float64)
     cts = None
     for t in range(1, T):
         if loops is not None:
@@ -149,6 +162,9 @@ def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", 
             np.multiply(frame, eps, frame)
             np.add(frame, mu, frame)
             np.heaviside(lg, zero_logits, X[:, t, Dc:])  # contacts: 1 where the logit > 0, else 0
+            if reread:
+                f = rederive(model.skel, X[:, t - 1] * std + mean, X[:, t] * std + mean, model.fps)
+                X[:, t, derived] = (f[:, derived] - mean[derived]) / std[derived]
         if t % PROGRESS_EVERY == 0:
             if not np.isfinite(X[:, t]).all():
                 check_finite(model, X[:, :t + 1], name)

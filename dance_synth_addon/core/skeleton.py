@@ -139,18 +139,26 @@ def fk(skel, local_rot, root_pos):
     local_rot (..., J, 4) local quaternions, root_pos (..., 3) metres.
     Returns (world positions (..., J, 3), world rotations (..., J, 4)).
     """
-    J = len(skel.names)
-    gr = [None] * J
-    gp = [None] * J
-    for j in range(J):
-        p = skel.parents[j]
-        if p < 0:
-            gr[j] = local_rot[..., j, :]
-            gp[j] = root_pos
-        else:
-            gr[j] = quat.mul(gr[p], local_rot[..., j, :])
-            gp[j] = gp[p] + quat.rotate(gr[p], np.broadcast_to(skel.offsets[j], gp[p].shape))
-    return np.stack(gp, axis=-2), np.stack(gr, axis=-2)
+    local_rot = np.asarray(local_rot, np.float64)
+    lead = np.broadcast_shapes(local_rot.shape[:-2], np.shape(root_pos)[:-1])
+    gr = np.empty(lead + (len(skel.names), 4))
+    gp = np.empty(lead + (len(skel.names), 3))
+    gr[..., 0, :] = local_rot[..., 0, :]
+    gp[..., 0, :] = root_pos
+    for c, p in _levels(skel):          # a depth of the tree at a time: the same numbers, fewer calls
+        gr[..., c, :] = quat.mul(gr[..., p, :], local_rot[..., c, :])
+        gp[..., c, :] = gp[..., p, :] + quat.rotate(gr[..., p, :], np.broadcast_to(skel.offsets[c], gp[..., p, :].shape))
+    return gp, gr
+
+
+def _levels(skel):
+    """[(joints, their parents)] for each depth of the tree below the root, root side first."""
+    if getattr(skel, "_levels", None) is None:
+        depth = np.zeros(len(skel.names), np.int64)
+        for j in range(1, len(skel.names)):
+            depth[j] = depth[skel.parents[j]] + 1
+        skel._levels = [(np.nonzero(depth == d)[0], skel.parents[depth == d]) for d in range(1, int(depth.max()) + 1)]
+    return skel._levels
 
 
 def fk_update(skel, local_rot, world_pos, world_rot, top):

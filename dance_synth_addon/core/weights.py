@@ -75,15 +75,18 @@ def expected_shapes(cfg, D, n_styles):
 # {"pin_strength": {style: 0..1}}, how much of a contact foot's own glide the foot lock takes out
 # (core/footlock.py; absent = 1, fully pinned); {"still_z": {style: z}}, the 5 s melody level, in
 # style stds from its mean, under which a random take counts as standing still and goes on afresh
-# (core/synth.py keep_moving; absent = never)
+# (core/synth.py keep_moving; absent = never); {"reread_temperature": {style: t}}, the styles whose
+# takes hand the network each sampled frame's features re-derived from its own rotations
+# (core/features.py rederive, Settings.reread), sampled at t times the temperature (absent = as drawn)
 STAGE_RADIUS_RANGE = (0.1, 100.0)
 JITTER_SHARE_RANGE = (0.0, 1.0)         # a share of the power
 STEP_INTERVAL_RANGE = (0.1, 5.0)        # s between a style's motion beats (the beat-phase input's count)
 PIN_STRENGTH_RANGE = (0.0, 1.0)
 STILL_Z_RANGE = (-10.0, 0.0)
+REREAD_TEMPERATURE_RANGE = (0.05, 3.0)
 SAMPLING_MAPS = (("stage_radius", STAGE_RADIUS_RANGE, "metres"), ("jitter_share", JITTER_SHARE_RANGE, "shares"),
                  ("step_interval", STEP_INTERVAL_RANGE, "seconds"), ("pin_strength", PIN_STRENGTH_RANGE, "strengths"),
-                 ("still_z", STILL_Z_RANGE, "levels"))
+                 ("still_z", STILL_Z_RANGE, "levels"), ("reread_temperature", REREAD_TEMPERATURE_RANGE, "temperatures"))
 
 
 def _int_in(v, lo, hi):
