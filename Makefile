@@ -16,7 +16,7 @@ $(VENV)/.runtime: requirements.txt
 # numpy 2 beside Blender's 1.26: the tests of core that need neither torch, librosa nor bpy
 NP2    := .venv-np2
 NP2_TESTS := tests/test_synth.py tests/test_readers.py tests/test_weights.py tests/test_quat.py \
-	tests/test_hostile_inputs.py tests/test_skeleton_features.py tests/test_bonemap.py tests/test_core_imports.py
+	tests/test_hostile_inputs.py tests/test_beatpick.py tests/test_skeleton_features.py tests/test_bonemap.py tests/test_core_imports.py
 
 $(NP2)/.ok: requirements-numpy2.txt
 	test -x $(NP2)/bin/python || $(PYTHON) -m venv $(NP2)

@@ -83,8 +83,10 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
                                           "percentile (a pop as it leaves its seed clip) is drawn again, up to 3 "
                                           "times, and the calmest start kept; off: as sampled")
     beat_sync: FloatProperty(name="Beat Sync", default=1.0, min=0.0, max=1.0,
-                             description="Put the dance's steps on the music's beats: the take is nudged in time, "
-                                         "at most 0.18 s with a melody (0: off). "
+                             description="Put the dance's steps on the music's beats. With a melody the take is "
+                                         "sampled as 4 candidates, every 0.67 s the one on the beat and on its "
+                                         "line kept (about 3x the sampling time), then nudged in time at most "
+                                         "0.18 s; without one it is re-timed (0: off). "
                                          "Audio and MIDI use the song's beats; a drawn curve uses the song's beats "
                                          "if one is loaded, else the Tempo")
     beats_json: StringProperty(name="Beats", description="The loaded song's beats (JSON: times in s, tempo, "

@@ -250,9 +250,9 @@ def test_melody_take_is_nudged_onto_the_steps_by_at_most_its_reach(tiny_model):
     grid = beats.grid(110.0, 12.0)
     line = np.sin(np.arange(int(10 * fps)) / fps) + 2.0
     # a continuation (no lead-in cut, so no start offset taken from a re-timed frame), feet and
-    # stage left alone: the warp is all that differs
+    # stage left alone, one candidate (no pick, core.beatpick): the warp is all that differs
     kw = dict(model=tiny_model, melody=line, beats=grid, foot_lock=False, keep_on_stage=False,
-              seed_motion=tiny_model.seed_clips("waltz")[0])
+              seed_motion=tiny_model.seed_clips("waltz")[0], beat_candidates=1)
     off, on = (synth.generate("waltz", 10.0, seed=1, beat_sync=s, **kw)[0] for s in (0.0, 1.0))
     assert on.info["beat_mode"] == "nudged" and on.info["beat_pattern"] and "beat_mode" not in off.info
     assert on.info["beat_anchors"] > 0 and np.array_equal(on.requested, off.requested)

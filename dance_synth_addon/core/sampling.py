@@ -7,6 +7,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .beatpick import CANDIDATES as BEAT_CANDIDATES, MELODY_WEIGHT as BEAT_PICK_MELODY
 from .control import CONTROL_GAIN, GUARD_EVERY, INTEGRAL, NOISE_FOLLOW, ControlLoop, EnergyGuard
 from .errors import WeightsError
 from .weights import PHASE_CHANNELS
@@ -29,7 +30,10 @@ class Settings:
     (audio/MIDI: mapped by rank). beat_sync: 0..1, how far the take is put on the music's beats
     (core.beatsync: a melody-driven take nudged onto the steps, a random one re-timed; 0 = off;
     needs beats passed to generate); above 0, weights with the beat-phase input are also told
-    the beat while sampling.
+    the beat while sampling. beat_candidates: a melody-driven take with Beat Sync on is sampled
+    as this many candidates, the one on the beat kept every core.beatpick.SEGMENT_S (1: the nudge
+    alone); beat_pick_melody: how much the pick weighs following the melody line against the
+    beats (beat_sync weighs the beats).
     keep_on_stage: ease the slow wandering into the style's floor area (core.stage; False: free).
     dejitter: smooth the generated frames down to the style's 7-15 Hz share (core.dejitter).
     keep_moving: a random take that stands still goes on as a fresh take (synth.still_start).
@@ -51,6 +55,8 @@ class Settings:
     noise_follow: float = NOISE_FOLLOW
     melody_source: str = "curve"
     beat_sync: float = 0.0
+    beat_candidates: int = BEAT_CANDIDATES
+    beat_pick_melody: float = BEAT_PICK_MELODY
     keep_on_stage: bool = True
     dejitter: bool = True
     keep_moving: bool = True
@@ -76,13 +82,15 @@ class Record:
         self.E = np.zeros((B, T, Dc), np.float32)
 
 
-def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", phases=None):
+def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", phases=None, pick=None):
     """Fill X (B, T, D), normalised feature frames whose first seed_frames are given, frame by frame.
 
     targets: None (random dance: control off, EnergyGuard) or B requested melody lines (T,) in
     style units, one ControlLoop each. rngs: one Generator per row (its noise stream). st: Settings.
     phases: None or B beat phases (T, 2) (beatsync.phase_channels), for weights with the beat-phase
     input and a melody to follow; without them that input is 0 (off).
+    pick: None, or a core.beatpick.BeatPick: the B rows are candidates of one take (melody-driven),
+    and every pick.every frames all go on from the one pick chooses; at the end every row is it.
     record: a Record to fill, or None. A generator: yields t / T every PROGRESS_EVERY frames (the
     modal operator steps it and can stop it); returns X. Weights that blow up raise WeightsError
     at the next yield, not minutes later.
@@ -165,11 +173,25 @@ def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", 
             if reread:
                 f = rederive(model.skel, X[:, t - 1] * std + mean, X[:, t] * std + mean, model.fps)
                 X[:, t, derived] = (f[:, derived] - mean[derived]) / std[derived]
+        if pick is not None and pick.due(t):
+            _branch(net, state, noise, loops, X, t, pick.choose(X, t))
         if t % PROGRESS_EVERY == 0:
             if not np.isfinite(X[:, t]).all():
                 check_finite(model, X[:, :t + 1], name)
             yield t / T
+    if pick is not None:
+        X[:] = X[pick.choose(X, T - 1, final=True)]
     return X
+
+
+def _branch(net, state, noise, loops, X, t, j):
+    """Every row goes on from row j after frame t: its frames, network state, noise and loop."""
+    X[:, :t + 1] = X[j, :t + 1]
+    net.copy_take(state, j)
+    noise.copy_take(j)
+    for lp in loops:
+        if lp is not loops[j]:
+            lp.level, lp.integral = list(loops[j].level), list(loops[j].integral)
 
 
 def check_finite(model, X, name="take"):

@@ -5,7 +5,7 @@ one model with the control switched on or off. Output: one Motion per take.
 """
 import numpy as np
 
-from . import beats as beats_mod, beatsync, blas, dejitter, features, footlock, melody as melody_mod, seam, skeleton, stage
+from . import beatpick, beats as beats_mod, beatsync, blas, dejitter, features, footlock, melody as melody_mod, seam, skeleton, stage
 from .control import CONTROL_GAIN, melody_level
 from .errors import Cancelled, InputError, WeightsError
 from .model import Model, Motion, load_model, seed_from_motion
@@ -111,8 +111,10 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     of joint speed, modern; without the clip and 0.5 s after it 1.3x at most). A take from a
     seed motion (a continuation) begins with those frames (Motion.lead_in).
     beats: the music's core.beats.Beats (or beat times alone), s from the take's start, for
-    settings.beat_sync: a take is re-timed onto the steps after it is sampled, a melody-driven one
-    only nudged (core.beatsync); with the downbeats known the steps follow the style's count.
+    settings.beat_sync: a melody-driven take is sampled as settings.beat_candidates candidates
+    and the one on the beat kept as it goes (core.beatpick), then nudged onto the steps; a
+    random one is re-timed (core.beatsync); with the downbeats known the steps follow the
+    style's count.
     take: None for takes 1..`takes`, or one take number: that take alone, the same dance as in
     the batch. Each take has its own random stream (seed, take number) and runs alone (batch 1)
     with one BLAS thread (core.blas), so its floats do not depend on the batch, on which other
@@ -126,6 +128,7 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
     model = model or load_model()
     st = settings or Settings()
     seconds = _check_params(model, style, seconds, takes, st.temperature)
+    beatpick.check(st.beat_candidates, st.beat_pick_melody)
     seed = _check_seed(seed)
     numbers = _take_numbers(takes, take)
     T = int(round(seconds * model.fps))
@@ -159,16 +162,29 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
                 # draw 0 is the take's stream as it always was; a redraw has its own
                 rng = np.random.default_rng([seed, k] if a == 0 else [seed, k, a])
                 X = _seeded_frames(model, style, T + lead, seed_motion, rng)
-                joins = []
+                joins, pick = [], None
                 if target is None and st.keep_moving and style in model.still_z:
                     frames = _sample_moving(model, style, X, rng, st, lead, joins, f"take {k + 1}")
+                elif steps is not None and st.beat_candidates > 1:
+                    # candidates of the take, the one on the beat kept as it goes (core.beatpick)
+                    K = int(st.beat_candidates)
+                    pick = beatpick.BeatPick(model, beats.times, lead, K, target=followed, style=style,
+                                             melody_weight=st.beat_pick_melody, beat_weight=st.beat_sync)
+                    Xk = np.repeat(X, K, axis=0)
+                    frames = sample_frames(model, style, Xk, [followed] * K, [rng] + rng.spawn(K - 1), st,
+                                           name=f"take {k + 1}", phases=None if phase is None else [phase] * K,
+                                           pick=pick)
                 else:
                     frames = sample_frames(model, style, X, None if target is None else [followed], [rng], st,
                                            name=f"take {k + 1}", phases=None if phase is None else [phase])
                 for frac in frames:
                     shown = max(shown, (i + frac) / len(numbers))      # held while a take is redrawn
                     yield shown
+                if pick is not None:
+                    X = Xk[:1]
                 m = _motion(model, style, seed, k, X[0], target, st, beats, steps, lead, joins)
+                if pick is not None:
+                    m.info.update(beat_candidates=pick.candidates, beat_picks=len(pick.picks))
                 if draws == 1:
                     best = m
                     break

@@ -86,6 +86,12 @@ class _Conv:
         return out
 
 
+def _dot_into(a, b, out):
+    """out[...] = a @ b for an out np.dot cannot write into (rows of a wider buffer: a batch of
+    takes); np.matmul there runs without BLAS, 3-8x slower for 2-4 takes."""
+    out[...] = np.dot(a, b)
+
+
 class _Stream:
     """The streaming state of a batch: rings, LSTM state, work buffers and their views."""
 
@@ -322,9 +328,25 @@ class TCLSTM:
         s.halves_h = np.full((B, H), 0.5, np.float32)
         s.ls_min, s.ls_max = (np.full((B, self.Dc), v, np.float32) for v in (self.ls_min, self.ls_max))
         # m and the gates are slices of rows: contiguous for one take only, which np.dot's out requires
-        s.skip_product = np.dot if s.m.flags.c_contiguous else np.matmul
-        s.gate_product = np.dot if s.gv[0].all4.flags.c_contiguous else np.matmul
+        s.skip_product = np.dot if s.m.flags.c_contiguous else _dot_into
+        s.gate_product = np.dot if s.gv[0].all4.flags.c_contiguous else _dot_into
+        # what carries a take from frame to frame, with its batch axis (copy_take)
+        s.carried = ([(ring, 1) for ring, _ in s.in_rings] + [(ins_b, 1) for ins_b in ins]
+                     + [(blk.defer[3], 1) for blk in s.blocks if blk.defer is not None]
+                     + [(s.R, 1), (s.h1, 0), (s.acc, 0), (s.p, 0), (s.r, 0), (s.gates, 0), (s.p_now_only, 0),
+                        (s.z, 0)] + [(g, 0) for g in s.gc])
         return s
+
+    @staticmethod
+    def copy_take(s, src):
+        """Every take of the batch state s goes on from where take src is (its rings, LSTM state and
+        buffers copied into the other rows): candidates of one take branching again from the chosen
+        one (core.beatpick)."""
+        for a, axis in s.carried:
+            if axis == 0:
+                a[:] = a[src]
+            else:
+                a[:, :] = a[:, src:src + 1]
 
     def step(self, s, x, cond_t):
         """One frame for every take. x (B, D) the previous frame, cond_t (B or 1, nb * 2ch) this frame's
