@@ -59,3 +59,27 @@ def tiny_weights_path(tmp_path_factory):
 def tiny_model(tiny_weights_path):
     from dance_synth_addon.core import synth
     return synth.Model(tiny_weights_path)
+
+
+def smooth_noise_reference(keys, dim, rho, order, n, branch_at=(), src=1):
+    """core.noise.SmoothNoise's draws (n, K, dim) by its recurrence, one frame at a time, on the
+    white streams of default_rng(key) per take; at each frame in branch_at every take's filter
+    state becomes take src's (what copy_take does there)."""
+    K = len(keys)
+    w = np.stack([np.random.default_rng(k).standard_normal((n + 200, dim)) for k in keys], axis=1)
+    b = np.sqrt(1 - rho ** 2)
+    burn = int(np.ceil(4.0 / (1.0 - rho))) if order == 2 else 0
+    s1 = w[0] / b if order == 2 else w[0].copy()
+    s2 = s1 / b
+    out = []
+    for i in range(1, burn + n + 1):
+        if i - 1 - burn in branch_at:
+            s1, s2 = np.repeat(s1[src:src + 1], K, 0), np.repeat(s2[src:src + 1], K, 0)
+        if order == 1:
+            s1 = rho * s1 + b * w[i]
+            out.append(s1.copy())
+        else:
+            s1 = rho * s1 + w[i]
+            s2 = rho * s2 + s1
+            out.append(np.sqrt((1 - rho ** 2) ** 3 / (1 + rho ** 2)) * s2)
+    return np.stack(out[burn:])

@@ -3,6 +3,7 @@ and the noise's branching checked against independent references (a take run alo
 recurrence frame by frame), the choice against motions built with their beats known."""
 import numpy as np
 import pytest
+from conftest import smooth_noise_reference
 
 from dance_synth_addon.core import beatpick, beats, features, noise, quat, synth
 from dance_synth_addon.core.errors import InputError
@@ -33,9 +34,10 @@ def test_network_rows_go_on_from_the_copied_take(tiny_model):
 
 
 @pytest.mark.parametrize("order", [1, 2])
-@pytest.mark.parametrize("at", [5, noise.WHITE_CHUNK, noise.WHITE_CHUNK + 9])
+@pytest.mark.parametrize("at", [5, 24, 32, 41])
 def test_noise_branches_as_the_recurrence_does(order, at):
-    """Branching the noise at frame `at` (mid-chunk, on a chunk's end, and twice within one chunk)
+    """Branching the noise at frame `at`, then 3 frames later again (mid-chunk and on chunk ends:
+    order 1's chunks end at 32, 64, .., order 2's at 24, 56, .. after its 40-draw burn-in)
     gives what the recurrence gives frame by frame when every take's filter state is set to take
     1's there: each goes on with its own white draws."""
     rho, dim, n, K = 0.9, 5, 3 * noise.WHITE_CHUNK, 3
@@ -46,23 +48,7 @@ def test_noise_branches_as_the_recurrence_does(order, at):
             src.copy_take(1)
         got.append(src.next().copy())
     got = np.stack(got)
-    w = np.stack([np.random.default_rng([9, k]).standard_normal((n + 200, dim)) for k in range(K)], axis=1)
-    b = np.sqrt(1 - rho ** 2)
-    burn = int(np.ceil(4.0 / (1.0 - rho))) if order == 2 else 0
-    s1 = w[0] / b if order == 2 else w[0].copy()
-    s2 = s1 / b
-    want = []
-    for i in range(1, burn + n + 1):
-        if i - 1 - burn in (at, at + 3):
-            s1, s2 = np.repeat(s1[1:2], K, 0), np.repeat(s2[1:2], K, 0)
-        if order == 1:
-            s1 = rho * s1 + b * w[i]
-            want.append(s1.copy())
-        else:
-            s1 = rho * s1 + w[i]
-            s2 = rho * s2 + s1
-            want.append(np.sqrt((1 - rho ** 2) ** 3 / (1 + rho ** 2)) * s2)
-    want = np.stack(want[burn:])
+    want = smooth_noise_reference([[9, k] for k in range(K)], dim, rho, order, n, branch_at=(at, at + 3))
     assert np.abs(got - want).max() < 1e-5
 
 

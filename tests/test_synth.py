@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, smooth_noise_reference
 from dance_synth_addon.core import control, footlock, noise, quat, stroke, synth, weights
 from dance_synth_addon.core.errors import InputError, MelodyError
 from dance_synth_addon.core.skeleton import Skeleton, fk
@@ -436,22 +436,7 @@ def test_smooth_noise_chunks_equal_the_frame_by_frame_filter():
     for order in (1, 2):
         src = noise.SmoothNoise([np.random.default_rng([7, k]) for k in range(3)], dim, rho, order)
         got = np.stack([src.next() for _ in range(n)])             # (n, 3, dim)
-        rngs = [np.random.default_rng([7, k]) for k in range(3)]
-        w = np.stack([r.standard_normal((n + 200, dim)) for r in rngs], axis=1)   # the same streams
-        b = np.sqrt(1 - rho ** 2)
-        burn = int(np.ceil(4.0 / (1.0 - rho))) if order == 2 else 0
-        s1 = w[0] / b if order == 2 else w[0].copy()
-        s2 = s1 / b
-        want = []
-        for i in range(1, burn + n + 1):
-            if order == 1:
-                s1 = rho * s1 + b * w[i]
-                want.append(s1.copy())
-            else:
-                s1 = rho * s1 + w[i]
-                s2 = rho * s2 + s1
-                want.append(np.sqrt((1 - rho ** 2) ** 3 / (1 + rho ** 2)) * s2)
-        want = np.stack(want[burn:])
+        want = smooth_noise_reference([[7, k] for k in range(3)], dim, rho, order, n)
         assert got.dtype == np.float32 and got.shape == want.shape
         assert np.abs(got - want).max() < 1e-5, (order, np.abs(got - want).max())
 
