@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from dance_synth_addon.core import synth, weights as W  # noqa: E402
+from dance_synth_addon.core import beatpick, beats as beats_mod, synth, weights as W  # noqa: E402
 
 
 def draws(ms):
@@ -28,10 +28,11 @@ def draws(ms):
     return sum(len(m.info.get("seam_draws", [0])) for m in ms)
 
 
-def numpy_run(model, seconds, takes, melody=None, foot_lock=False):
+def numpy_run(model, seconds, takes, melody=None, foot_lock=False, beats=None):
     """-> (seconds, takes sampled) of one generate() call."""
     t0 = time.perf_counter()
-    ms = synth.generate(model.styles[0], seconds, seed=0, takes=takes, model=model, melody=melody, foot_lock=foot_lock)
+    ms = synth.generate(model.styles[0], seconds, seed=0, takes=takes, model=model, melody=melody, foot_lock=foot_lock,
+                        beats=beats, beat_sync=1.0 if beats is not None else 0.0)
     return time.perf_counter() - t0, draws(ms)
 
 
@@ -120,6 +121,8 @@ def main():
         rows.append((takes, dt, steps, tt, peak, n_drawn))
     line = np.sin(np.arange(n) / 40.0)
     t_mel, n_mel = min(numpy_run(model, a.seconds, 1, melody=line, foot_lock=True) for _ in range(3))
+    grid = beats_mod.grid(120.0, a.seconds)
+    t_beat, _ = min(numpy_run(model, a.seconds, 1, melody=line, foot_lock=True, beats=grid) for _ in range(3))
     reread = {st: min(_timed(model, st, a.seconds) for _ in range(3)) for st in sorted(model.reread_temperature)}
     floor, nbytes, nmat = min(matmul_floor(model, n) for _ in range(3))
     print(f"weights: {os.path.relpath(a.weights, ROOT)} ({os.path.getsize(a.weights) / 2**20:.1f} MB), "
@@ -134,6 +137,8 @@ def main():
     print(f"\ntorch eager re-runs the encoder over its {R}-frame receptive field each step; numpy streams (ring buffers).")
     print(f"\n1 take with a melody line and foot lock (what the panel runs): {t_mel:.2f} s, "
           f"{a.seconds / t_mel:.0f}x real time ({n_mel} draw{'s' if n_mel > 1 else ''}).")
+    print(f"The same with Beat Sync on 120 BPM beats ({beatpick.CANDIDATES} candidates picked on the beat, core/beatpick.py, "
+          f"then the nudge; what the panel runs with a song): {t_beat:.2f} s.")
     if reread:
         print("Styles whose sampled frames are re-read (core/features.py rederive, once per frame), 1 take: "
               + ", ".join(f"{st} {dt:.2f} s" for st, dt in reread.items()) + ".")
