@@ -101,3 +101,26 @@ def test_picked_takes_are_reproducible_and_alone_equal_their_batch(tiny_model):
 def test_beat_candidates_out_of_range_are_refused(tiny_model, bad):
     with pytest.raises(InputError, match="beat candidates"):
         synth.generate("waltz", 4.0, model=tiny_model, beat_candidates=bad)
+
+
+def test_picked_melody_take_lands_more_beats(tiny_model):
+    """On the tiny model, melody-driven takes picked among candidates put more motion beats on the
+    grid (against the off-beats) than the same takes sampled alone, both nudged after; the summary
+    names the candidates."""
+    from dance_synth_addon.core import beatsync, cli
+    from dance_synth_addon.core.skeleton import fk
+    grid = beats.grid(110.0, 21.0).times
+    off = grid + 0.5 * 60 / 110.0
+    line = np.sin(np.arange(600) / 25.0) + 2.0
+
+    def contrast(m):
+        mb = beatsync.motion_beats(fk(m.skeleton, m.local_rot, m.root_pos)[0], m.fps)
+        def bas(mu):
+            mu = mu[(mu > 2) & (mu < 19)]
+            return float(np.mean(np.exp(-np.abs(mu[:, None] - mb[None]).min(1) ** 2 / (2 * 0.05 ** 2))))
+        return bas(grid) - bas(off)
+    got = {k: [contrast(m) for m in synth.generate("waltz", 20.0, seed=5, takes=3, model=tiny_model, beats=grid,
+                                                    beat_sync=1.0, melody=line, beat_candidates=k)] for k in (1, 4)}
+    assert np.mean(got[4]) > np.mean(got[1]) + 0.05, got
+    m = synth.generate("waltz", 4.0, seed=5, model=tiny_model, beats=grid, beat_sync=1.0, melody=line[:120])[0]
+    assert cli.summary([m])[0]["beat_candidates"] == beatpick.CANDIDATES

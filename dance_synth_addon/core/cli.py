@@ -166,7 +166,8 @@ def summary(takes):
     return [{"name": m.name, "style": m.style, "seed": m.seed, "take": m.take + 1, "frames": m.frames,
              "fps": m.fps, "seconds": m.frames / m.fps, "melody_r": m.info.get("melody_r"),
              "beat_pattern": m.info.get("beat_pattern"), "beat_mode": m.info.get("beat_mode"),
-             "beat_anchors": m.info.get("beat_anchors"), "fresh_from_s": m.info.get("fresh_from_s", []),
+             "beat_anchors": m.info.get("beat_anchors"), "beat_candidates": m.info.get("beat_candidates", 1),
+             "fresh_from_s": m.info.get("fresh_from_s", []),
              "seam_draws": m.info.get("seam_draws", []), "kept_draw": m.info.get("kept_draw", 0),
              "contact_fraction": m.contacts.mean(axis=0).tolist(),
              "root_height_range": [float(m.root_pos[:, 1].min()), float(m.root_pos[:, 1].max())]}
