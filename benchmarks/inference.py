@@ -158,6 +158,21 @@ def main():
           f"({peak / m.frames / 1024:.1f} KB per frame: output arrays grow with length, model state is constant); "
           f"finite: {ok}; root height {m.root_pos[:, 1].min():.2f}..{m.root_pos[:, 1].max():.2f} m; "
           f"{draws([m])} draw{'s' if draws([m]) > 1 else ''}")
+    # the same with Beat Sync on a steady 120 BPM: its candidates are sampled side by side (no
+    # tracemalloc: it would slow the 4 rows' steps for minutes; the resident peak instead)
+    t0 = time.perf_counter()
+    m = synth.generate(model.styles[0], secs, seed=1, model=model, melody=curve, beats=beats_mod.grid(120.0, secs),
+                       beat_sync=1.0)[0]
+    dt = time.perf_counter() - t0
+    ok = bool(np.all(np.isfinite(m.local_rot)) and np.all(np.isfinite(m.root_pos)))
+    print(f"The same with Beat Sync on 120 BPM beats: {dt:.1f} s ({m.info.get('beat_picks', 0)} picks among "
+          f"{m.info.get('beat_candidates', 1)} candidates), process peak resident memory {peak_rss_mb():.0f} MB; finite: {ok}")
+
+
+def peak_rss_mb():
+    """The process's peak resident set so far (MB; Linux reports KB)."""
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 if __name__ == "__main__":
