@@ -28,18 +28,12 @@ def draws(ms):
     return sum(len(m.info.get("seam_draws", [0])) for m in ms)
 
 
-def numpy_run(model, seconds, takes, melody=None, foot_lock=False, beats=None):
-    """-> (seconds, takes sampled) of one generate() call."""
+def numpy_run(model, seconds, takes, melody=None, foot_lock=False, beats=None, style=None):
+    """-> (seconds, takes sampled) of one generate() call (style: the model's first)."""
     t0 = time.perf_counter()
-    ms = synth.generate(model.styles[0], seconds, seed=0, takes=takes, model=model, melody=melody, foot_lock=foot_lock,
-                        beats=beats, beat_sync=1.0 if beats is not None else 0.0)
+    ms = synth.generate(style or model.styles[0], seconds, seed=0, takes=takes, model=model, melody=melody,
+                        foot_lock=foot_lock, beats=beats, beat_sync=1.0 if beats is not None else 0.0)
     return time.perf_counter() - t0, draws(ms)
-
-
-def _timed(model, style, seconds):
-    t0 = time.perf_counter()
-    synth.generate(style, seconds, seed=0, model=model)
-    return time.perf_counter() - t0
 
 
 def matmul_floor(model, n):
@@ -123,7 +117,8 @@ def main():
     t_mel, n_mel = min(numpy_run(model, a.seconds, 1, melody=line, foot_lock=True) for _ in range(3))
     grid = beats_mod.grid(120.0, a.seconds)
     t_beat, _ = min(numpy_run(model, a.seconds, 1, melody=line, foot_lock=True, beats=grid) for _ in range(3))
-    reread = {st: min(_timed(model, st, a.seconds) for _ in range(3)) for st in sorted(model.reread_temperature)}
+    reread = {st: min(numpy_run(model, a.seconds, 1, foot_lock=True, style=st)[0] for _ in range(3))
+              for st in sorted(model.reread_temperature)}
     floor, nbytes, nmat = min(matmul_floor(model, n) for _ in range(3))
     print(f"weights: {os.path.relpath(a.weights, ROOT)} ({os.path.getsize(a.weights) / 2**20:.1f} MB), "
           f"load + validate {load_s * 1000:.0f} ms; model rate {fps:g} fps; {a.seconds:g} s = {n} frames; 1 core")

@@ -18,7 +18,7 @@ Picking whole takes would not do: the best of 4 whole takes lands 0.02 more beat
 """
 import numpy as np
 
-from . import features, melody
+from . import beatsync, features, melody
 from .errors import InputError
 from .skeleton import MELODY_JOINTS, fk
 
@@ -27,10 +27,7 @@ MELODY_WEIGHT = 1.0       # a stretch's mean squared melody error (style stds) p
 #                           one beat on the beat: at 2 the picks cost FID_k (salsa x1.32, cha-cha x1.16)
 SEGMENT_S = 0.67          # how often the best candidate is picked
 BAS_SIGMA_S = 3.0 / 60.0  # Bailando's beat-alignment sigma (training/evaluate.py BAS_SIGMA_S)
-BEAT_SMOOTH_S = 5.0 / 60.0   # Bailando's joint-speed smoothing (core.beatsync.BEAT_SMOOTH_S)
 MARGIN_FRAMES = 4         # a minimum this close to the sampled end is not settled yet: its beat waits
-
-
 MAX_CANDIDATES = 16
 
 
@@ -72,18 +69,15 @@ class BeatPick:
         return t >= self.start + self.every and (t - self.start) % self.every == 0
 
     def _motion_beats(self, X, lo, hi):
-        """Per candidate, motion beat times (s) of frames lo..hi of X (K, T, D), from the joint
-        positions its rotations and root give (the sampled velocity features claim other speeds)."""
-        out, lines = [], []
+        """Per candidate, (motion beat times (s), melody line) of frames lo..hi of X (K, T, D), from
+        the joint positions its rotations and root give (the sampled velocity features claim other
+        speeds)."""
+        out = []
         for x in X[:, lo - 1:hi + 1]:
             rot, root, _ = features.decode(self.skel, x.astype(np.float64) * self.std + self.mean)
             pos = fk(self.skel, rot, root)[0]
-            s = np.linalg.norm(np.diff(pos, axis=0), axis=-1).mean(-1)      # frames lo..hi
-            s = melody.gaussian_smooth(s, BEAT_SMOOTH_S * self.fps)
-            k = np.where((s[1:-1] < s[:-2]) & (s[1:-1] < s[2:]))[0] + 1
-            out.append((lo + k) / self.fps)
-            lines.append(melody.dance_melody_line(pos, self.fps, self.joints)[1:])   # frames lo..hi
-        self._lines = lines
+            out.append((beatsync.motion_beats(pos, self.fps, first_frame=lo - 1),
+                        melody.dance_melody_line(pos, self.fps, self.joints)[1:]))
         return out
 
     def scores(self, X, t, final=False):
@@ -91,11 +85,11 @@ class BeatPick:
         g(distance to the nearest motion beat) minus the same at the off-beats, g Gaussian (BAS)."""
         upto = t / self.fps if final else (t - MARGIN_FRAMES) / self.fps
         lo = max(1, int(self.scored_to * self.fps) - 2 * self.every)
-        mbs = self._motion_beats(X, lo, t)
+        cands = self._motion_beats(X, lo, t)
         on = self.beats[(self.beats > self.scored_to) & (self.beats <= upto)]
         off = self.off[(self.off > self.scored_to) & (self.off <= upto)]
-        out = np.zeros(len(mbs))
-        for k, mb in enumerate(mbs):
+        out = np.zeros(len(cands))
+        for k, (mb, _) in enumerate(cands):
             mb = mb if final else mb[mb <= (t - 2) / self.fps]     # the last minima are not settled
             for ts, sign in ((on, 1.0), (off, -1.0)):
                 if len(ts) and len(mb):
@@ -106,7 +100,7 @@ class BeatPick:
             if b > a:
                 span = (b - a) / self.fps / self.interval
                 want = self.target[a:b + 1]
-                for k, ln in enumerate(self._lines):
+                for k, (_, ln) in enumerate(cands):
                     got = ln[a - lo:b + 1 - lo]
                     # per beat the stretch spans, so a stretch without beats still follows the line
                     out[k] -= self.melody_weight * float(np.mean(((got - want) / self.melody_std) ** 2)) * span

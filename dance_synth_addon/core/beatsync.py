@@ -35,13 +35,13 @@ STEP_PATTERNS = {
 }
 
 
-def motion_beats(pos, fps):
+def motion_beats(pos, fps, first_frame=0):
     """Motion beat times (s) of world positions (T, J, 3): local minima of the mean joint speed,
-    Gaussian-smoothed (Bailando)."""
+    Gaussian-smoothed (Bailando). first_frame: pos[0]'s frame on the clock the times are on."""
     v = np.linalg.norm(np.diff(pos, axis=0), axis=-1).mean(-1)
     v = melody.gaussian_smooth(v, BEAT_SMOOTH_S * fps)
     k = np.where((v[1:-1] < v[:-2]) & (v[1:-1] < v[2:]))[0] + 1
-    return (k + 1) / fps
+    return (k + 1 + first_frame) / fps
 
 
 def phase_channels(beat_times, n_frames, fps):

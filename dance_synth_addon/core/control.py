@@ -150,6 +150,10 @@ class ControlLoop:
         self._fb_col = self._fb[:, None]
         self._terms = np.zeros((K, len(self.w_feedback)), np.float32)
 
+    def copy_state(self, other):
+        """This loop goes on from where `other` (same request) is: its level and integral."""
+        self.level, self.integral = list(other.level), list(other.integral)
+
     def open_loop(self):
         """(T, P) the requested trend in the model's units: the part of the melody inputs known in
         advance, which generate() puts into the precomputed conditioning (see add)."""

@@ -48,39 +48,34 @@ class SmoothNoise:
         w = self._white(N).reshape(N, K * dim)
         if self.order == 1:
             w *= self.b
-        # every stage's output over the chunk from the white draws and the state it starts in
-        start = np.concatenate([st.reshape(1, K * dim) for st in self.s], axis=0)   # (order, K dim)
-        out = self.A[-1] @ w + self.a[-1] @ start
+        self._filter(w, np.concatenate([st.reshape(1, K * dim) for st in self.s], axis=0))
+
+    def _filter(self, w, start):
+        """The chunk from white draws w (n, K dim) and the stages' values `start` (order, K dim)
+        before them: every stage's output over it, the state after it, its draws (a new array, so
+        rows handed out stay as they were). n < WHITE_CHUNK: the rest of a chunk after a branching."""
+        n, K, dim = len(w), len(self.rngs), self.dim
+        out = self.A[-1][:n, :n] @ w + self.a[-1][:n] @ start
         if self.order == 2:
-            self.s = [(self.A[0][-1] @ w + self.a[0][-1] @ start).reshape(K, dim), out[-1].reshape(K, dim)]
+            self.s = [(self.A[0][n - 1, :n] @ w + self.a[0][n - 1] @ start).reshape(K, dim), out[-1].reshape(K, dim)]
         else:
             self.s = [out[-1].reshape(K, dim)]
-        self._out = (out * self.scale).astype(np.float32).reshape(N, K, dim)
+        self._out = (out * self.scale).astype(np.float32).reshape(n, K, dim)
         self._row = 0
         self._w, self._start = w, start
 
     def copy_take(self, src):
         """Every take's noise goes on from take src's last draw, each with its own white draws from
         here on: candidates of one take branching again from the chosen one (core.beatpick)."""
-        K, dim, r, N = len(self.rngs), self.dim, self._row, len(self._out)
-        if r == 0 or r >= N:        # between chunks: the state after the last draw is all there is
+        K, dim, r = len(self.rngs), self.dim, self._row
+        if r == 0 or r >= len(self._out):     # between chunks: the state after the last draw is all there is
             self.s = [np.repeat(x[src:src + 1], K, axis=0) for x in self.s]
             return
         cols = slice(src * dim, (src + 1) * dim)
         # the stages' values at the last draw handed out, take src's, for every take
         m = len(self._w)            # the chunk's white rows (fewer after an earlier branching)
         at = [A[r - 1, :m] @ self._w[:, cols] + a[r - 1] @ self._start[:, cols] for A, a in zip(self.A, self.a)]
-        start = np.concatenate([np.tile(x, K)[None] for x in at], axis=0)         # (order, K dim)
-        n = N - r
-        w = self._w[r:]
-        out = self.A[-1][:n, :n] @ w + self.a[-1][:n] @ start
-        if self.order == 2:
-            self.s = [(self.A[0][n - 1, :n] @ w + self.a[0][n - 1] @ start).reshape(K, dim), out[-1].reshape(K, dim)]
-        else:
-            self.s = [out[-1].reshape(K, dim)]
-        # the rest of the chunk as a chunk of its own (a new array: rows handed out stay as they were)
-        self._out, self._row = (out * self.scale).astype(np.float32).reshape(n, K, dim), 0
-        self._w, self._start = w, start
+        self._filter(self._w[r:], np.concatenate([np.tile(x, K)[None] for x in at], axis=0))
 
     def next(self):
         """The next frame's draws (K, dim) float32: a row of the current chunk, handed out once (the

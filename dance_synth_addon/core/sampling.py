@@ -191,7 +191,7 @@ def _branch(net, state, noise, loops, X, t, j):
     noise.copy_take(j)
     for lp in loops:
         if lp is not loops[j]:
-            lp.level, lp.integral = list(loops[j].level), list(loops[j].integral)
+            lp.copy_state(loops[j])
 
 
 def check_finite(model, X, name="take"):

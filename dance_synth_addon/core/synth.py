@@ -170,8 +170,8 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
                     K = int(st.beat_candidates)
                     pick = beatpick.BeatPick(model, beats.times, lead, K, target=followed, style=style,
                                              melody_weight=st.beat_pick_melody, beat_weight=st.beat_sync)
-                    Xk = np.repeat(X, K, axis=0)
-                    frames = sample_frames(model, style, Xk, [followed] * K, [rng] + rng.spawn(K - 1), st,
+                    X = np.repeat(X, K, axis=0)         # every row is the take once sampled
+                    frames = sample_frames(model, style, X, [followed] * K, [rng] + rng.spawn(K - 1), st,
                                            name=f"take {k + 1}", phases=None if phase is None else [phase] * K,
                                            pick=pick)
                 else:
@@ -180,8 +180,6 @@ def generate_steps(style, seconds, seed=0, takes=1, *, take=None, melody=None, s
                 for frac in frames:
                     shown = max(shown, (i + frac) / len(numbers))      # held while a take is redrawn
                     yield shown
-                if pick is not None:
-                    X = Xk[:1]
                 m = _motion(model, style, seed, k, X[0], target, st, beats, steps, lead, joins)
                 if pick is not None:
                     m.info.update(beat_candidates=pick.candidates, beat_picks=len(pick.picks))
