@@ -86,10 +86,12 @@ class _Conv:
         return out
 
 
-def _dot_into(a, b, out):
-    """out[...] = a @ b for an out np.dot cannot write into (rows of a wider buffer: a batch of
-    takes); np.matmul there runs without BLAS, 3-8x slower for 2-4 takes."""
-    out[...] = np.dot(a, b)
+def _dot_t(a, b_t, out):
+    """out[...] = a @ b from b's transpose b_t, for a batch of takes (a, out: rows of wider buffers,
+    which np.dot cannot write into; np.matmul there runs without BLAS). OpenBLAS multiplies a few
+    rows by a big matrix 2-4x faster as b_t @ a.T than as a @ b (4 takes, the LSTM's (770, 1024):
+    0.24-0.36 against 0.98 ms), which packs b first."""
+    out[...] = np.dot(b_t, a.T).T
 
 
 class _Stream:
@@ -231,7 +233,7 @@ class TCLSTM:
         """One frame through the LSTM stack; s.z[:, 1:1 + code] holds its input. h_l and c_l are
         updated in place."""
         ones_3h, halves_h, product = s.ones_3h, s.halves_h, s.gate_product
-        for w, x, (g4, go, g3, gif, ggc, gg, c), h in zip(self.lstm, s.lstm_in, s.gv, s.hv):
+        for w, x, (g4, go, g3, gif, ggc, gg, c), h in zip(s.lstm_w, s.lstm_in, s.gv, s.hv):
             product(x, w, g4)
             _tanh(g4, g4)
             _add(g3, ones_3h, g3)
@@ -328,14 +330,30 @@ class TCLSTM:
         s.halves_h = np.full((B, H), 0.5, np.float32)
         s.ls_min, s.ls_max = (np.full((B, self.Dc), v, np.float32) for v in (self.ls_min, self.ls_max))
         # m and the gates are slices of rows: contiguous for one take only, which np.dot's out requires
-        s.skip_product = np.dot if s.m.flags.c_contiguous else _dot_into
-        s.gate_product = np.dot if s.gv[0].all4.flags.c_contiguous else _dot_into
+        if s.m.flags.c_contiguous:
+            s.skip_product, s.skip_w = np.dot, self.skip_w
+        else:
+            s.skip_product, s.skip_w = _dot_t, self._transposed("skip_w")
+        if s.gv[0].all4.flags.c_contiguous:
+            s.gate_product, s.lstm_w = np.dot, self.lstm
+        else:
+            s.gate_product, s.lstm_w = _dot_t, self._transposed("lstm")
         # what carries a take from frame to frame, with its batch axis (copy_take)
         s.carried = ([(ring, 1) for ring, _ in s.in_rings] + [(ins_b, 1) for ins_b in ins]
                      + [(blk.defer[3], 1) for blk in s.blocks if blk.defer is not None]
                      + [(s.R, 1), (s.h1, 0), (s.acc, 0), (s.p, 0), (s.r, 0), (s.gates, 0), (s.p_now_only, 0),
                         (s.z, 0)] + [(g, 0) for g in s.gc])
         return s
+
+    def _transposed(self, name):
+        """The weights `name` (an array or a list of them) transposed, made on first use: only a
+        batch of takes multiplies by them (_dot_t)."""
+        cache = self.__dict__.setdefault("_t_cache", {})
+        if name not in cache:
+            w = getattr(self, name)
+            t = lambda a: np.ascontiguousarray(a.T)   # noqa: E731
+            cache[name] = [t(a) for a in w] if isinstance(w, list) else t(w)
+        return cache[name]
 
     @staticmethod
     def copy_take(s, src):
@@ -384,7 +402,7 @@ class TCLSTM:
                 nxt = next_in[t % n_next]
                 _add(h, r, nxt)
                 h = nxt
-        s.skip_product(s.gates, self.skip_w, s.m)
+        s.skip_product(s.gates, s.skip_w, s.m)
         _max(s.m, s.zeros_m, out=s.m)
         self._lstm_layers(s)
         s.t = t + 1
