@@ -1,4 +1,4 @@
-"""core/stage.py: a take's slow wandering eased into its style's radius, its steps kept."""
+"""core/stage.py: a take's hips kept within its style's radius by easing its slow wandering, its steps kept."""
 import json
 
 import numpy as np
@@ -19,18 +19,37 @@ def _drifting_root(seconds=60.0, drift=0.15, step=0.3):
     return root
 
 
-def test_slow_wandering_stays_in_the_radius_and_steps_are_kept():
+def _farthest(root):
+    xz = root[:, [0, 2]]
+    return float(np.linalg.norm(xz - xz[0], axis=-1).max())
+
+
+def test_hips_stay_in_the_radius_and_steps_are_kept():
     root = _drifting_root()
-    assert stage.slow_travel(root[:, [0, 2]], FPS) > 4.0
+    assert _farthest(root) > 4.0
     out = stage.keep_on_stage(root, FPS, radius=1.5)
-    assert stage.slow_travel(out[:, [0, 2]], FPS) <= 1.5
+    assert _farthest(out) <= 1.5
     assert np.array_equal(out[:, 1], root[:, 1])                        # height untouched
     shift = out - root
-    # the correction is slow: no faster than the drift it removes, no 1 Hz step content
+    # the correction is slow: no faster than the drift it removes (+10 %: the allowance narrows
+    # where the smoothing lags the path's ends), no 1 Hz step content
     speed = np.linalg.norm(np.diff(shift[:, [0, 2]], axis=0), axis=-1) * FPS
-    assert speed.max() <= 0.15 * np.hypot(1, 0.5) * 1.05
+    assert speed.max() <= 0.15 * np.hypot(1, 0.5) * 1.1
     accel = np.diff(shift[:, [0, 2]], 2, axis=0) * FPS ** 2           # the 1 Hz steps: 11.8 m/s^2
     assert np.abs(accel).max() < 0.05
+
+
+def test_longer_steps_keep_the_slow_part_further_in():
+    """The radius bounds the hips, so the slow part's allowance is what the steps leave of it."""
+    outs = [stage.keep_on_stage(_drifting_root(step=step), FPS, radius=1.5) for step in (0.1, 0.3, 0.6)]
+    slow = [stage.slow_travel(o[:, [0, 2]], FPS) for o in outs]
+    assert slow[0] > slow[1] > slow[2]
+    assert all(_farthest(o) <= 1.5 for o in outs)
+    # steps longer than the whole radius: the slow part still wanders, eased into its floor share
+    # (to the knee of it at worst), and the steps stay
+    wide = stage.keep_on_stage(_drifting_root(step=2.0), FPS, radius=1.5)
+    assert stage.slow_travel(wide[:, [0, 2]], FPS) >= stage.KNEE * stage.FLOOR * 1.5
+    assert np.isfinite(wide).all()
 
 
 def test_a_take_inside_half_the_radius_is_unchanged():

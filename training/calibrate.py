@@ -1,7 +1,6 @@
 """Calibrate a weights file's sampling per style from the training dances and write it into its
-meta: sampling.stage_radius (core/stage.py), how far a take's slow wandering may go, the 90th
-percentile over the style's training dances of how far their slow path (2 s smoothing) gets in
-30 s; sampling.jitter_share (core/dejitter.py), the median over them of the share of joint-velocity
+meta: sampling.stage_radius (core/stage.py), how far a take's hips may go from its start, the
+90th percentile over the style's training dances of how far their hips get in 30 s; sampling.jitter_share (core/dejitter.py), the median over them of the share of joint-velocity
 power at 7-15 Hz; sampling.step_interval, their median motion-beat interval (core/beatsync.py);
 and the seed clips takes start from (tensors seeds, seed_styles): of SEED_CANDIDATES windows of
 the style's training dances, the SEEDS_PER_STYLE this weights file's model continues most smoothly
@@ -25,6 +24,7 @@ unit of the benchmarks, and the pin seeds are not the benchmarks' seeds.
     python training/calibrate.py [WEIGHTS] --pin-only       # the pin strengths alone, about 2 minutes
     python training/calibrate.py [WEIGHTS] --keep-moving-only    # still_z alone, about 4 minutes
     python training/calibrate.py [WEIGHTS] --reread-only     # reread_temperature alone, about 8 minutes
+    python training/calibrate.py [WEIGHTS] --stage-only      # the stage radii alone, seconds
 """
 import argparse
 import os
@@ -93,12 +93,13 @@ def _worst_seam(model, style, clip, d, start, k, seconds):
 
 
 def stage_radii(skel, seqs, styles, fps):
-    """{style: m}: STAGE_PERCENTILE over the style's training dances of their slow travel."""
+    """{style: m}: STAGE_PERCENTILE over the style's training dances of how far their hips get
+    from where a 30 s stretch starts (stage.farthest: what a take's travel measures)."""
     out = {}
     for style in styles:
         ds = data_mod.dances(seqs, style, valid=False)
         if ds:
-            out[style] = float(np.percentile([stage.slow_travel(features.decode(skel, d["features"])[1][:, [0, 2]], fps)
+            out[style] = float(np.percentile([stage.farthest(features.decode(skel, d["features"])[1][:, [0, 2]], fps)
                                               for d in ds], STAGE_PERCENTILE))
     return out
 
@@ -264,10 +265,19 @@ def main(argv=None):
                      help="calibrate which styles' still random takes go on afresh, keeping the rest")
     one.add_argument("--reread-only", action="store_true",
                      help="calibrate which styles' takes re-read their frames' features, keeping the rest")
+    one.add_argument("--stage-only", action="store_true", help="calibrate the stage radii alone, keeping the rest")
     ap.add_argument("--pin-seconds", type=float, default=PIN_S)
     a = ap.parse_args(argv)
     tensors, meta = wmod.load(a.weights)
     skel, seqs, _ = data_mod.load_dataset(meta["fps"], a.data_dir, log=lambda *_: None)
+    if a.stage_only:
+        radii = stage_radii(skel, seqs, meta["styles"], meta["fps"])
+        print("stage radius (m): " + ", ".join(f"{k} {v:.2f}" for k, v in radii.items()))
+        meta["sampling"] = dict(meta.get("sampling", {}), stage_radius=radii)
+        if not a.dry_run:
+            wmod.save(a.weights, tensors, meta)
+            print(f"wrote sampling.stage_radius into {a.weights}")
+        return radii
     if a.pin_only or a.keep_moving_only or a.reread_only:     # one part alone, the rest of the file kept
         part, key = (_pins, "pin_strength") if a.pin_only else (_keep_moving, "still_z") if a.keep_moving_only \
             else (_reread, "reread_temperature")

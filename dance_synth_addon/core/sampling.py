@@ -34,7 +34,7 @@ class Settings:
     as this many candidates, the one on the beat kept every core.beatpick.SEGMENT_S (1: the nudge
     alone); beat_pick_melody: how much the pick weighs following the melody line against the
     beats (beat_sync weighs the beats).
-    keep_on_stage: ease the slow wandering into the style's floor area (core.stage; False: free).
+    keep_on_stage: keep the hips within the style's floor area, easing the slow wandering (core.stage; False: free).
     dejitter: smooth the generated frames down to the style's 7-15 Hz share (core.dejitter).
     keep_moving: a random take that stands still goes on as a fresh take (synth.still_start).
     clean_start: a fresh take whose first seconds pop (core.seam.seam_ratio over SEAM_BOUND) is

@@ -1,18 +1,21 @@
-"""The stage: a take's slow wandering kept within the floor area its style's dances use.
+"""The stage: a take kept within the floor area its style's dances use.
 
-A sampled take integrates its root velocity, and small biases add up: salsa takes drift 3-5 m
-in 30 s where the real salsa dances stay within about 2 m. The root's horizontal path is split
-into its slow part (Gaussian, STAGE_SIGMA_S) and the steps on top of it; the slow part's distance
-from the start is kept as it is up to half the style's radius and eased into the radius beyond
-it, the steps are kept. The correction moves the root slowly (the slow part's own speed at most),
-and the foot lock, which runs after it, keeps the planted feet where they are.
+A sampled take integrates its root velocity, and small biases add up: salsa takes drift 4-15 m
+in 30 s where the real salsa dances stay within about 2.7 m. The root's horizontal path is split
+into its slow part (Gaussian, STAGE_SIGMA_S) and the steps on top of it. The radius bounds the
+hips themselves (what a take's travel measures): the slow part's distance from the start is kept
+as it is up to half its allowance and eased into it beyond, the allowance being the radius less
+how far the steps around that moment reach outward (salsa's steps go 1-2 m off their slow path:
+easing the slow part into the radius alone left takes 2.4-3.5 m out). The steps are kept. The
+correction moves the root slowly (the slow part's own speed at most), and the foot lock, which
+runs after it, keeps the planted feet where they are.
 """
 import numpy as np
 
 from .melody import gaussian_smooth
 
 STAGE_SIGMA_S = 2.0      # slower than this is wandering, faster is a step
-KNEE = 0.5               # share of the radius left untouched
+KNEE = 0.5               # share of the allowance left untouched
 
 
 def slow_path(root_xz, fps):
@@ -28,21 +31,50 @@ def ease(r, radius):
 
 
 PASSES = 8               # the eased path, smoothed again, is not quite the eased slow path: repeat
+FLOOR = 0.25             # the slow part's allowance never below this share of the radius
+
+
+def max_filter(x, half):
+    """Running maximum of x (T,) over +-half samples (edges: nearest)."""
+    from numpy.lib.stride_tricks import sliding_window_view
+    pad = np.concatenate([np.repeat(x[:1], half), x, np.repeat(x[-1:], half)])
+    return sliding_window_view(pad, 2 * half + 1).max(axis=-1)
+
+
+def allowance(xz, slow, start, radius, fps):
+    """(T,) how far the slow part may be from `start` so that the hips stay within `radius`: the
+    radius less the steps' outward reach (their running maximum over +-2 STAGE_SIGMA_S, smoothed
+    like the slow part, so the allowance changes as slowly as it), softly floored at FLOOR."""
+    d = slow - start
+    r = np.linalg.norm(d, axis=-1)
+    u = d / np.maximum(r, 1e-9)[:, None]
+    f = xz - slow
+    f_out = (f * u).sum(-1)
+    f_side2 = np.maximum(0.0, (f * f).sum(-1) - f_out ** 2)
+    # the hips are within radius where (r + f_out)^2 + f_side^2 <= radius^2
+    need = np.maximum(0.0, radius + f_out - np.sqrt(np.maximum(radius ** 2 - f_side2, 0.0)))
+    half = int(round(2 * STAGE_SIGMA_S * fps))
+    reach = gaussian_smooth(max_filter(need, half), STAGE_SIGMA_S * fps)
+    span = (1.0 - FLOOR) * radius
+    return radius - span * np.tanh(reach / span)        # smooth: a hard floor would kink the path
 
 
 def keep_on_stage(root_pos, fps, radius):
-    """root_pos (T, 3) with its slow horizontal wandering eased into `radius` (m) of where the slow
-    path starts; radius None or <= 0: unchanged."""
+    """root_pos (T, 3) with its slow horizontal wandering eased so that the hips stay within
+    `radius` (m) of where the take starts; radius None or <= 0: unchanged."""
     if radius is None or radius <= 0 or len(root_pos) < 2:
         return root_pos
     out = np.array(root_pos, dtype=np.float64, copy=True)
+    start = out[0, [0, 2]].copy()
     for k in range(PASSES):
-        slow = slow_path(out[:, [0, 2]], fps)
-        d = slow - slow[0]
+        xz = out[:, [0, 2]]
+        slow = slow_path(xz, fps)
+        d = slow - start
         r = np.linalg.norm(d, axis=-1)
-        if r.max() <= (KNEE if k == 0 else 1.0) * radius:     # first pass: ease; then only what is still out
+        allowed = allowance(xz, slow, start, radius, fps)
+        if (r <= (KNEE if k == 0 else 1.0) * allowed).all():     # first pass: ease; then only what is still out
             break
-        scale = np.where(r > 1e-9, ease(r, radius) / np.maximum(r, 1e-9), 1.0)
+        scale = np.where(r > 1e-9, ease(r, allowed) / np.maximum(r, 1e-9), 1.0)
         out[:, [0, 2]] += d * (scale[:, None] - 1.0)
     return out
 
@@ -62,6 +94,5 @@ def farthest(xz, fps, window_s=30.0):
 
 
 def slow_travel(root_xz, fps, window_s=30.0):
-    """farthest() of the slow path: what keep_on_stage bounds, measured on dances to set a style's
-    radius."""
+    """farthest() of the slow path (the wandering without the steps)."""
     return farthest(slow_path(root_xz, fps), fps, window_s)

@@ -67,7 +67,7 @@ def expected_shapes(cfg, D, n_styles):
     return s
 
 
-# optional meta "sampling": {"stage_radius": {style: m}}, how far a take's slow wandering may go
+# optional meta "sampling": {"stage_radius": {style: m}}, how far a take's hips may go from its start
 # (core/stage.py), and {"jitter_share": {style: share}}, the share of joint-velocity power at
 # 7-15 Hz a take is smoothed down to (core/dejitter.py); both from the style's training dances
 # (training/calibrate.py); absent = no bound, no filter. {"step_interval": {style: s}}, the style's
