@@ -72,13 +72,11 @@ class BeatPick:
         """Per candidate, (motion beat times (s), melody line) of frames lo..hi of X (K, T, D), from
         the joint positions its rotations and root give (the sampled velocity features claim other
         speeds)."""
-        out = []
-        for x in X[:, lo - 1:hi + 1]:
-            rot, root, _ = features.decode(self.skel, x.astype(np.float64) * self.std + self.mean)
-            pos = fk(self.skel, rot, root)[0]
-            out.append((beatsync.motion_beats(pos, self.fps, first_frame=lo - 1),
-                        melody.dance_melody_line(pos, self.fps, self.joints)[1:]))
-        return out
+        rots, roots = zip(*[features.decode(self.skel, x.astype(np.float64) * self.std + self.mean)[:2]
+                            for x in X[:, lo - 1:hi + 1]])
+        pos = fk(self.skel, np.stack(rots), np.stack(roots))[0]      # all candidates in one call
+        return [(beatsync.motion_beats(p, self.fps, first_frame=lo - 1),
+                 melody.dance_melody_line(p, self.fps, self.joints)[1:]) for p in pos]
 
     def scores(self, X, t, final=False):
         """Per candidate, the beats scored since the last pick: sum over the music beats of
