@@ -97,6 +97,36 @@ def test_picked_takes_are_reproducible_and_alone_equal_their_batch(tiny_model):
     assert "beat_candidates" not in one.info and not np.array_equal(one.local_rot, a[0].local_rot)
 
 
+def test_candidates_are_one_take_up_to_each_branch(tiny_model):
+    """_branch copies only the frames since the last branch (a whole-history copy made long takes
+    quadratic): at every pick the rows agree up to the one before, and the kept take is the row
+    chosen last, frame for frame."""
+    from dance_synth_addon.core import sampling, synth as synth_mod
+    grid = beats.grid(110.0, 10.0).times
+    line = np.sin(np.arange(300) / 15.0)
+    seen = []
+
+    class Watch(beatpick.BeatPick):
+        def choose(self, X, t, final=False):
+            prev = seen[-1][0] if seen else 0
+            seen.append((t, bool(all(np.array_equal(X[0, :prev + 1], X[k, :prev + 1]) for k in range(len(X)))),
+                         X.copy()))
+            return super().choose(X, t, final)
+
+    orig = synth_mod.beatpick.BeatPick
+    synth_mod.beatpick.BeatPick = Watch
+    try:
+        m = synth.generate("waltz", 10.0, seed=3, model=tiny_model, beats=grid, beat_sync=1.0, melody=line,
+                           settings=sampling.Settings(beat_sync=1.0, foot_lock=False, dejitter=False))[0]
+    finally:
+        synth_mod.beatpick.BeatPick = orig
+    assert len(seen) > 5 and all(ok for _, ok, _ in seen)
+    # the rows differ after the last branch (they are candidates), then the chosen one is kept
+    t_last, _, X_last = seen[-1]
+    assert not all(np.array_equal(X_last[0, seen[-2][0] + 1:], X_last[k, seen[-2][0] + 1:]) for k in range(len(X_last)))
+    assert m.info["beat_picks"] == len(seen)
+
+
 @pytest.mark.parametrize("bad", [0, 17, True, 2.5])
 def test_beat_candidates_out_of_range_are_refused(tiny_model, bad):
     with pytest.raises(InputError, match="beat candidates"):

@@ -134,6 +134,7 @@ def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", 
         derived = np.concatenate([np.arange(*lay[k]) for k in ("angvel", "pos", "vel")])
         mean, std = model.mean.astype(np.float64), model.std.astype(np.float64)
     cts = None
+    branched = 0                # the rows (pick's candidates) are one take before this frame
     for t in range(1, T):
         if loops is not None:
             if (t - 1) % COND_CHUNK == 0:   # (frames, 1, N) per row
@@ -174,7 +175,8 @@ def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", 
                 f = rederive(model.skel, X[:, t - 1] * std + mean, X[:, t] * std + mean, model.fps)
                 X[:, t, derived] = (f[:, derived] - mean[derived]) / std[derived]
         if pick is not None and pick.due(t):
-            _branch(net, state, noise, loops, X, t, pick.choose(X, t))
+            _branch(net, state, noise, loops, X, t, pick.choose(X, t), branched)
+            branched = t + 1
         if t % PROGRESS_EVERY == 0:
             if not np.isfinite(X[:, t]).all():
                 check_finite(model, X[:, :t + 1], name)
@@ -184,9 +186,11 @@ def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", 
     return X
 
 
-def _branch(net, state, noise, loops, X, t, j):
-    """Every row goes on from row j after frame t: its frames, network state, noise and loop."""
-    X[:, :t + 1] = X[j, :t + 1]
+def _branch(net, state, noise, loops, X, t, j, since=0):
+    """Every row goes on from row j after frame t: its frames, network state, noise and loop. The
+    rows are one take before frame `since` (the last branch), so only the frames after it are copied:
+    copying the whole history made a 20-minute take's 1,800 picks quadratic."""
+    X[:, since:t + 1] = X[j, since:t + 1]
     net.copy_take(state, j)
     noise.copy_take(j)
     for lp in loops:
