@@ -85,7 +85,7 @@ class DanceSynthSettings(bpy.types.PropertyGroup):
     beat_sync: FloatProperty(name="Beat Sync", default=1.0, min=0.0, max=1.0,
                              description="Put the dance's steps on the music's beats. With a melody the take is "
                                          "sampled as 4 candidates, every 0.67 s the one on the beat and on its "
-                                         "line kept (about 4-5x the sampling time), then nudged in time at most "
+                                         "line kept (about 3x the sampling time), then nudged in time at most "
                                          "0.18 s; without one it is re-timed (0: off). "
                                          "Audio and MIDI use the song's beats; a drawn curve uses the song's beats "
                                          "if one is loaded, else the Tempo")
