@@ -30,6 +30,7 @@ def test_hips_stay_in_the_radius_and_steps_are_kept():
     out = stage.keep_on_stage(root, FPS, radius=1.5)
     assert _farthest(out) <= 1.5
     assert np.array_equal(out[:, 1], root[:, 1])                        # height untouched
+    assert np.array_equal(out[0], root[0])                              # a continuation joins there
     shift = out - root
     # the correction is slow: no faster than the drift it removes (+10 %: the allowance narrows
     # where the smoothing lags the path's ends), no 1 Hz step content
@@ -37,6 +38,19 @@ def test_hips_stay_in_the_radius_and_steps_are_kept():
     assert speed.max() <= 0.15 * np.hypot(1, 0.5) * 1.1
     accel = np.diff(shift[:, [0, 2]], 2, axis=0) * FPS ** 2           # the 1 Hz steps: 11.8 m/s^2
     assert np.abs(accel).max() < 0.05
+
+
+def test_a_fast_start_does_not_move_the_first_frame():
+    """A take setting off at 1 m/s: its slow part (smoothed) starts about a metre from its first
+    frame, which must still stay where it is."""
+    t = np.arange(int(30 * FPS)) / FPS
+    root = np.zeros((len(t), 3))
+    root[:, 0] = np.where(t < 2.0, t, 2.0 + 0.2 * (t - 2.0))
+    root[:, 1] = 0.9
+    out = stage.keep_on_stage(root, FPS, radius=2.6)
+    assert np.linalg.norm(stage.slow_path(root[:, [0, 2]], FPS)[0] - root[0, [0, 2]]) > 0.4
+    assert not np.allclose(out, root) and np.array_equal(out[0], root[0])
+    assert _farthest(out) <= 2.6
 
 
 def test_longer_steps_keep_the_slow_part_further_in():

@@ -7,8 +7,8 @@ hips themselves (what a take's travel measures): the slow part's distance from t
 as it is up to half its allowance and eased into it beyond, the allowance being the radius less
 how far the steps around that moment reach outward (salsa's steps go 1-2 m off their slow path:
 easing the slow part into the radius alone left takes 2.4-3.5 m out). The steps are kept. The
-correction moves the root slowly (the slow part's own speed at most), and the foot lock, which
-runs after it, keeps the planted feet where they are.
+correction moves the root slowly (at about the slow part's own speed), never at the first frame,
+and the foot lock, which runs after it, keeps the planted feet where they are.
 """
 import numpy as np
 
@@ -68,11 +68,18 @@ def keep_on_stage(root_pos, fps, radius):
     start = out[0, [0, 2]].copy()
     for k in range(PASSES):
         xz = out[:, [0, 2]]
+        # the slow part laid from the start: frame 0 never moves (a continuation joins there),
+        # and where a take sets off fast, the smoothing's lag at the start counts as a step
         slow = slow_path(xz, fps)
+        slow += start - slow[0]
         d = slow - start
         r = np.linalg.norm(d, axis=-1)
         allowed = allowance(xz, slow, start, radius, fps)
-        if (r <= (KNEE if k == 0 else 1.0) * allowed).all():     # first pass: ease; then only what is still out
+        if k == 0 and (r <= KNEE * allowed).all():     # nothing to ease
+            break
+        # then again while the slow part or the hips are still out (the allowance is smoothed, so
+        # a short step's peak can still reach past the radius)
+        if k > 0 and (r <= allowed).all() and np.linalg.norm(xz - start, axis=-1).max() <= radius:
             break
         scale = np.where(r > 1e-9, ease(r, allowed) / np.maximum(r, 1e-9), 1.0)
         out[:, [0, 2]] += d * (scale[:, None] - 1.0)
