@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from . import quat
+from .melody import running_max
 from .skeleton import fk, fk_update
 
 BLEND_FRAMES = 4
@@ -353,8 +354,7 @@ def _envelope(x, k=RISE_EASE_FRAMES):
     if k <= 0 or not np.any(x > 0):
         return x
     T = len(x)
-    pad = np.pad(x, k, mode="edge")
-    mx = np.max(np.stack([pad[i:i + T] for i in range(2 * k + 1)]), axis=0)
+    mx = running_max(x, k)
     w = (k + 1.0 - np.abs(np.arange(-k, k + 1))) / (k + 1.0) ** 2
     pad = np.pad(mx, k, mode="edge")
     return np.sum(np.stack([pad[i:i + T] for i in range(2 * k + 1)]) * w[:, None], axis=0)

@@ -14,6 +14,14 @@ MUSIC_SIGMA_S = 0.25   # onset envelopes are spikier than joint speeds
 CONTROL_POINTS = 12    # paper: 12 points over the next second
 
 
+def running_max(x, half):
+    """Running maximum of x (T,) over +-half samples (edges: nearest)."""
+    from numpy.lib.stride_tricks import sliding_window_view
+    x = np.asarray(x)
+    pad = np.concatenate([np.repeat(x[:1], half), x, np.repeat(x[-1:], half)])
+    return sliding_window_view(pad, 2 * half + 1).max(axis=-1)
+
+
 def gaussian_kernel(sigma):
     """The sampled, normalised Gaussian of gaussian_smooth: taps at -r..r, r = ceil(4 sigma)."""
     r = int(np.ceil(4.0 * sigma))

@@ -12,7 +12,7 @@ and the foot lock, which runs after it, keeps the planted feet where they are.
 """
 import numpy as np
 
-from .melody import gaussian_smooth
+from .melody import gaussian_smooth, running_max
 
 STAGE_SIGMA_S = 2.0      # slower than this is wandering, faster is a step
 KNEE = 0.5               # share of the allowance left untouched
@@ -34,13 +34,6 @@ PASSES = 8               # the eased path, smoothed again, is not quite the ease
 FLOOR = 0.25             # the slow part's allowance never below this share of the radius
 
 
-def max_filter(x, half):
-    """Running maximum of x (T,) over +-half samples (edges: nearest)."""
-    from numpy.lib.stride_tricks import sliding_window_view
-    pad = np.concatenate([np.repeat(x[:1], half), x, np.repeat(x[-1:], half)])
-    return sliding_window_view(pad, 2 * half + 1).max(axis=-1)
-
-
 def allowance(xz, slow, start, radius, fps):
     """(T,) how far the slow part may be from `start` so that the hips stay within `radius`: the
     radius less the steps' outward reach (their running maximum over +-2 STAGE_SIGMA_S, smoothed
@@ -54,7 +47,7 @@ def allowance(xz, slow, start, radius, fps):
     # the hips are within radius where (r + f_out)^2 + f_side^2 <= radius^2
     need = np.maximum(0.0, radius + f_out - np.sqrt(np.maximum(radius ** 2 - f_side2, 0.0)))
     half = int(round(2 * STAGE_SIGMA_S * fps))
-    reach = gaussian_smooth(max_filter(need, half), STAGE_SIGMA_S * fps)
+    reach = gaussian_smooth(running_max(need, half), STAGE_SIGMA_S * fps)
     span = (1.0 - FLOOR) * radius
     return radius - span * np.tanh(reach / span)        # smooth: a hard floor would kink the path
 
