@@ -34,14 +34,12 @@ PASSES = 8               # the eased path, smoothed again, is not quite the ease
 FLOOR = 0.25             # the slow part's allowance never below this share of the radius
 
 
-def allowance(xz, slow, start, radius, fps):
-    """(T,) how far the slow part may be from `start` so that the hips stay within `radius`: the
+def allowance(f, d, r, radius, fps):
+    """(T,) how far the slow part may be from the start so that the hips stay within `radius`: the
     radius less the steps' outward reach (their running maximum over +-2 STAGE_SIGMA_S, smoothed
-    like the slow part, so the allowance changes as slowly as it), softly floored at FLOOR."""
-    d = slow - start
-    r = np.linalg.norm(d, axis=-1)
+    like the slow part, so the allowance changes as slowly as it), softly floored at FLOOR.
+    f (T, 2): the steps (path less slow part); d (T, 2), r (T,): the slow part from the start."""
     u = d / np.maximum(r, 1e-9)[:, None]
-    f = xz - slow
     f_out = (f * u).sum(-1)
     f_side2 = np.maximum(0.0, (f * f).sum(-1) - f_out ** 2)
     # the hips are within radius where (r + f_out)^2 + f_side^2 <= radius^2
@@ -67,7 +65,7 @@ def keep_on_stage(root_pos, fps, radius):
         slow += start - slow[0]
         d = slow - start
         r = np.linalg.norm(d, axis=-1)
-        allowed = allowance(xz, slow, start, radius, fps)
+        allowed = allowance(xz - slow, d, r, radius, fps)
         if k == 0 and (r <= KNEE * allowed).all():     # nothing to ease
             break
         # then again while the slow part or the hips are still out (the allowance is smoothed, so
