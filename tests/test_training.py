@@ -13,7 +13,7 @@ import pytest
 
 torch = pytest.importorskip("torch", reason="training needs torch")
 from conftest import ROOT  # noqa: E402
-from dance_synth_addon.core import bvh, quat, synth  # noqa: E402
+from dance_synth_addon.core import bvh, quat, synth, weights  # noqa: E402
 from dance_synth_addon.core.errors import DataError  # noqa: E402
 from dance_synth_addon.core.skeleton import Skeleton, fk  # noqa: E402
 from training import data as D  # noqa: E402
@@ -439,6 +439,20 @@ def test_calibrate_writes_stage_radii_jitter_shares_steps_and_pins_the_runtime_r
         and set(model.reread_temperature.values()) <= set(calibrate.REREAD_GRID)
     # seed clips re-chosen from the training windows: 8 per style, real frames of the data
     assert model.seeds.shape == (16,) + before.shape[1:] and not np.array_equal(model.seeds[:len(before)], before)
+
+
+def test_calibrate_stage_only_rewrites_the_radii_and_keeps_the_rest(tmp_path, data_dir):
+    from conftest import tiny_weights
+    from training import calibrate
+    path = tiny_weights(str(tmp_path / "w.npz"))
+    t0, m0 = weights.load(path)
+    radii = calibrate.main([path, "--data-dir", data_dir, "--stage-only"])
+    skel, seqs, _ = D.load_dataset(m0["fps"], data_dir, log=lambda *_: None)
+    assert radii == calibrate.stage_radii(skel, seqs, m0["styles"], m0["fps"]) and set(radii) == {"waltz", "salsa"}
+    t1, m1 = weights.load(path)
+    assert m1["sampling"] == dict(m0.get("sampling", {}), stage_radius=radii)
+    assert {k: v for k, v in m1.items() if k != "sampling"} == {k: v for k, v in m0.items() if k != "sampling"}
+    assert set(t1) == set(t0) and all(np.array_equal(t0[k], t1[k]) for k in t0)
 
 
 def test_pin_strength_is_the_nearest_that_slides_no_more_than_real_and_clearly_helps():

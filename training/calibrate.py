@@ -270,29 +270,21 @@ def main(argv=None):
     a = ap.parse_args(argv)
     tensors, meta = wmod.load(a.weights)
     skel, seqs, _ = data_mod.load_dataset(meta["fps"], a.data_dir, log=lambda *_: None)
-    if a.stage_only:
-        radii = stage_radii(skel, seqs, meta["styles"], meta["fps"])
-        print("stage radius (m): " + ", ".join(f"{k} {v:.2f}" for k, v in radii.items()))
-        meta["sampling"] = dict(meta.get("sampling", {}), stage_radius=radii)
-        if not a.dry_run:
-            wmod.save(a.weights, tensors, meta)
-            print(f"wrote sampling.stage_radius into {a.weights}")
-        return radii
-    if a.pin_only or a.keep_moving_only or a.reread_only:     # one part alone, the rest of the file kept
+    if a.pin_only or a.keep_moving_only or a.reread_only or a.stage_only:   # one part alone, the rest kept
         part, key = (_pins, "pin_strength") if a.pin_only else (_keep_moving, "still_z") if a.keep_moving_only \
-            else (_reread, "reread_temperature")
+            else (_reread, "reread_temperature") if a.reread_only \
+            else (lambda _t, m, s, _sec: _stage(skel, m, s), "stage_radius")
         found = part(tensors, meta, seqs, a.pin_seconds)
         if not a.dry_run:
             wmod.save(a.weights, tensors, meta)
             print(f"wrote sampling.{key} into {a.weights}")
         return found
-    radii = stage_radii(skel, seqs, meta["styles"], meta["fps"])
-    print("stage radius (m): " + ", ".join(f"{k} {v:.2f}" for k, v in radii.items()))
+    radii = _stage(skel, meta, seqs)
     shares = jitter_shares(skel, seqs, meta["styles"], meta["fps"])
     print("jitter share (7-15 Hz): " + ", ".join(f"{k} {v:.4f}" for k, v in shares.items()))
     steps = step_intervals(skel, seqs, meta["styles"], meta["fps"])
     print("step interval (s): " + ", ".join(f"{k} {v:.2f}" for k, v in steps.items()))
-    meta["sampling"] = dict(meta.get("sampling", {}), stage_radius=radii, jitter_share=shares, step_interval=steps)
+    meta["sampling"] = dict(meta["sampling"], jitter_share=shares, step_interval=steps)
     model = model_mod.Model(loaded=(tensors, meta))
     seeds, ids = seed_clips(seqs, meta["styles"], model.seed_frames, np.random.default_rng(0), model,
                             a.seed_candidates, a.screen_seconds)
@@ -307,6 +299,14 @@ def main(argv=None):
               f"and the seed clips "
               f"into {a.weights}")
     return radii, shares
+
+
+def _stage(skel, meta, seqs):
+    """Stage radii of meta's styles, put into meta's sampling."""
+    radii = stage_radii(skel, seqs, meta["styles"], meta["fps"])
+    print("stage radius (m): " + ", ".join(f"{k} {v:.2f}" for k, v in radii.items()))
+    meta["sampling"] = dict(meta.get("sampling", {}), stage_radius=radii)
+    return radii
 
 
 def _pins(tensors, meta, seqs, seconds=PIN_S):
