@@ -28,6 +28,11 @@ def draws(ms):
     return sum(len(m.info.get("seam_draws", [0])) for m in ms)
 
 
+def finite(m):
+    """A Motion's rotations and root path are all finite."""
+    return bool(np.all(np.isfinite(m.local_rot)) and np.all(np.isfinite(m.root_pos)))
+
+
 def numpy_run(model, seconds, takes, melody=None, foot_lock=False, beats=None, style=None):
     """-> (seconds, takes sampled) of one generate() call (style: the model's first)."""
     t0 = time.perf_counter()
@@ -148,10 +153,9 @@ def main():
     synth.generate(model.styles[0], secs, seed=1, model=model, melody=curve)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    ok = bool(np.all(np.isfinite(m.local_rot)) and np.all(np.isfinite(m.root_pos)))
     print(f"\n{a.long_minutes:g}-minute dance with a melody: {dt:.1f} s, peak traced memory {peak / 2**20:.0f} MB "
           f"({peak / m.frames / 1024:.1f} KB per frame: output arrays grow with length, model state is constant); "
-          f"finite: {ok}; root height {m.root_pos[:, 1].min():.2f}..{m.root_pos[:, 1].max():.2f} m; "
+          f"finite: {finite(m)}; root height {m.root_pos[:, 1].min():.2f}..{m.root_pos[:, 1].max():.2f} m; "
           f"{draws([m])} draw{'s' if draws([m]) > 1 else ''}")
     # the same with Beat Sync on a steady 120 BPM: its candidates are sampled side by side (no
     # tracemalloc: it would slow the 4 rows' steps for minutes; the resident peak instead)
@@ -159,9 +163,8 @@ def main():
     m = synth.generate(model.styles[0], secs, seed=1, model=model, melody=curve, beats=beats_mod.grid(120.0, secs),
                        beat_sync=1.0)[0]
     dt = time.perf_counter() - t0
-    ok = bool(np.all(np.isfinite(m.local_rot)) and np.all(np.isfinite(m.root_pos)))
     print(f"The same with Beat Sync on 120 BPM beats: {dt:.1f} s ({m.info.get('beat_picks', 0)} picks among "
-          f"{m.info.get('beat_candidates', 1)} candidates), process peak resident memory {peak_rss_mb():.0f} MB; finite: {ok}")
+          f"{m.info.get('beat_candidates', 1)} candidates), process peak resident memory {peak_rss_mb():.0f} MB; finite: {finite(m)}")
 
 
 def peak_rss_mb():

@@ -186,7 +186,7 @@ def sample_frames(model, style, X, targets, rngs, st, record=None, name="take", 
     return X
 
 
-def _branch(net, state, noise, loops, X, t, j, since=0):
+def _branch(net, state, noise, loops, X, t, j, since):
     """Every row goes on from row j after frame t: its frames, network state, noise and loop. The
     rows are one take before frame `since` (the last branch), so only the frames after it are copied:
     copying the whole history made a 20-minute take's 1,800 picks quadratic."""
