@@ -1,6 +1,7 @@
 """Calibrate a weights file's sampling per style from the training dances and write it into its
 meta: sampling.stage_radius (core/stage.py), how far a take's hips may go from its start, the
-90th percentile over the style's training dances of how far their hips get in 30 s; sampling.jitter_share (core/dejitter.py), the median over them of the share of joint-velocity
+90th percentile over the style's training dances of how far their hips get in 30 s;
+sampling.jitter_share (core/dejitter.py), the median over them of the share of joint-velocity
 power at 7-15 Hz; sampling.step_interval, their median motion-beat interval (core/beatsync.py);
 and the seed clips takes start from (tensors seeds, seed_styles): of SEED_CANDIDATES windows of
 the style's training dances, the SEEDS_PER_STYLE this weights file's model continues most smoothly

@@ -123,6 +123,7 @@ class TCLSTM:
     def __init__(self, tensors, cfg):
         """tensors/cfg as weights.validate accepts them (res_kernel 2: one past tap per block)."""
         self.cfg = cfg
+        self._t_cache = {}          # transposed weights for batches (_transposed)
         t = tensors
         ch = cfg["channels"]
         self.ch = ch
@@ -348,12 +349,11 @@ class TCLSTM:
     def _transposed(self, name):
         """The weights `name` (an array or a list of them) transposed, made on first use: only a
         batch of takes multiplies by them (_dot_t)."""
-        cache = self.__dict__.setdefault("_t_cache", {})
-        if name not in cache:
+        if name not in self._t_cache:
             w = getattr(self, name)
             t = lambda a: np.ascontiguousarray(a.T)   # noqa: E731
-            cache[name] = [t(a) for a in w] if isinstance(w, list) else t(w)
-        return cache[name]
+            self._t_cache[name] = [t(a) for a in w] if isinstance(w, list) else t(w)
+        return self._t_cache[name]
 
     @staticmethod
     def copy_take(s, src):
